@@ -1,0 +1,1 @@
+"""The ``physeme`` command line: thin commands over the library."""

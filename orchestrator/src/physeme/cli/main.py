@@ -1,0 +1,71 @@
+"""Entry point of the ``physeme`` command."""
+
+from __future__ import annotations
+
+import logging
+import sys
+from typing import Annotated
+
+import typer
+
+from physeme import __version__
+from physeme.cli import worker
+from physeme.cli.common import err_console
+from physeme.errors import PhysemeError
+
+app = typer.Typer(
+    name="physeme",
+    help=(
+        "Physeme: physics-based speech animation of the human face.\n\n"
+        "It solves motion-captured speech (markers at 120 Hz) for the muscle activations and "
+        "jaw pose of a finite-element face, frame by frame, as a batch on a cluster; cuts the "
+        "activation signals into phoneme pieces (physemes); and synthesizes new words from "
+        "audio and a transcript by arranging, blending and simulating physemes.\n\n"
+        "Each command group below has its own --help."
+    ),
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+app.add_typer(worker.app, name="worker")
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"physeme {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            callback=_version_callback,
+            is_eager=True,
+            help="Print the version and exit.",
+        ),
+    ] = False,
+    verbose: Annotated[
+        bool, typer.Option("--verbose", "-v", help="Log debug details on stderr.")
+    ] = (False),
+) -> None:
+    """Physeme command line."""
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+
+
+def main() -> None:
+    """Runs the CLI; a PhysemeError becomes one line on stderr and its exit code."""
+    try:
+        app()
+    except PhysemeError as err:
+        err_console.print(f"[bold red]error:[/] {err}", highlight=False)
+        sys.exit(err.exit_code)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""The physeme command as a user runs it (a real subprocess, the installed entry point)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import physeme
+
+PHYSEME = Path(sys.executable).parent / "physeme"
+
+
+def run(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(PHYSEME), *args], capture_output=True, text=True, check=check, timeout=60
+    )
+
+
+def test_help_explains_what_physeme_does() -> None:
+    out = run("--help").stdout
+    assert "physics-based speech animation" in out
+    assert "worker" in out
+
+
+def test_version() -> None:
+    out = run("--version").stdout
+    assert out.strip() == f"physeme {physeme.__version__}"
+    assert physeme.__version__[0].isdigit()
+
+
+def test_worker_ping_prints_versions_and_times() -> None:
+    out = run("worker", "ping", "--count", "4").stdout
+    assert "physeme-worker" in out
+    assert "ceres" in out and "cholmod" in out
+    assert "4 ping(s)" in out
+
+
+def test_worker_ping_json_is_machine_readable() -> None:
+    result = json.loads(run("worker", "ping", "--output", "json").stdout)
+    assert result["schema_version"] == 1
+    assert result["pings"] == 3
+    assert result["exit_status"] == 0
+    assert result["round_trip_ms"]["min"] <= result["round_trip_ms"]["max"]
+    assert "pcl" in result["libraries"]
+
+
+def test_user_error_is_one_line_and_nonzero_exit(tmp_path: Path) -> None:
+    result = run("worker", "ping", "--binary", str(tmp_path / "missing"), check=False)
+    assert result.returncode == 1
+    assert "physeme-worker not found" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_bad_option_is_a_usage_error() -> None:
+    result = run("worker", "ping", "--count", "0", check=False)
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr

@@ -1,0 +1,60 @@
+// The request loop of `physeme-worker`.
+//
+// Server reads Envelopes from a ByteSource, answers each request with one or
+// more Envelopes on a ByteSink, and returns the process exit status when the
+// stream ends or a Shutdown arrives. It never throws on input: a malformed
+// frame, an unknown body or an invalid request becomes an Error envelope
+// echoing the request_id. Framing errors that leave the stream unusable
+// (truncation, oversize prefix) are answered with a fatal Error and end the
+// loop with a non-zero status.
+//
+// Requests are handled one at a time, in order. Handlers for requests that
+// later modules add (LoadModel, Forward, InvertShard) register through
+// `Handle`'s dispatch on the body case.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <string>
+
+#include "physeme/io/delimited.h"
+#include "physeme/v1/worker.pb.h"
+
+namespace physeme::worker {
+
+struct ServerOptions {
+  // Largest request accepted, in bytes (see FrameReaderOptions).
+  uint64_t max_message_bytes = 256ull << 20;
+  // Threads the worker's parallel kernels may use (0 = all cores).
+  unsigned threads = 0;
+};
+
+// Exit statuses of Serve.
+enum ExitStatus : int {
+  kExitOk = 0,              // clean end of stream or Shutdown
+  kExitProtocolError = 3,   // truncated stream / unusable framing
+  kExitIoError = 4,         // reading or writing the pipes failed
+};
+
+class Server {
+ public:
+  explicit Server(ServerOptions options);
+
+  // Runs until end of stream, Shutdown, or a fatal framing error.
+  int Serve(io::ByteSource* in, io::ByteSink* out);
+
+  // Handles one decoded request; `emit` receives each reply in order.
+  // Returns false when the worker should stop after this request.
+  bool Handle(const v1::Envelope& request, const std::function<void(v1::Envelope)>& emit);
+
+ private:
+  v1::Envelope Reply(const v1::Envelope& request) const;
+  v1::Envelope ErrorReply(uint64_t request_id, v1::Error::Code code, const std::string& message,
+                          bool fatal) const;
+
+  ServerOptions options_;
+  std::chrono::steady_clock::time_point started_;
+};
+
+}  // namespace physeme::worker

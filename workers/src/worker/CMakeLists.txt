@@ -1,0 +1,2 @@
+target_sources(physeme PRIVATE server.cc)
+physeme_test(server_test server_test.cc)
