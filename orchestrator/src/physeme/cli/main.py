@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from physeme import __version__
-from physeme.cli import worker
+from physeme.cli import demo, worker
 from physeme.cli.common import err_console
 from physeme.errors import PhysemeError
 
@@ -28,6 +28,7 @@ app = typer.Typer(
     add_completion=False,
 )
 app.add_typer(worker.app, name="worker")
+app.add_typer(demo.app, name="demo")
 
 
 def _version_callback(value: bool) -> None:

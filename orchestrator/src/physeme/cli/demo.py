@@ -1,0 +1,86 @@
+"""``physeme demo``: the main job, end to end, on the project's own generated data.
+
+The demo grows with the pipeline: each stage that has landed runs here, in
+order, with its progress shown and its figures reported at the end.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from physeme.cli.common import OutputFormat, console, print_json
+from physeme.settings import REPO_ROOT
+from physeme.worker.process import WorkerProcess, ping
+
+app = typer.Typer(help="Run the end-to-end demo.")
+
+
+@dataclass
+class StageResult:
+    """What one demo stage reports."""
+
+    name: str
+    seconds: float
+    figures: dict[str, object] = field(default_factory=dict)
+
+
+def _stage_worker(out: Path) -> dict[str, object]:
+    with WorkerProcess() as worker:
+        info = worker.info
+        times = ping(worker, count=20)
+    return {
+        "worker_version": info.worker_version,
+        "libraries": len(info.libraries),
+        "median_round_trip_ms": round(sorted(times)[len(times) // 2] * 1e3, 3),
+    }
+
+
+STAGES: list[tuple[str, Callable[[Path], dict[str, object]]]] = [
+    ("start a physeme-worker (protocol handshake + ping)", _stage_worker),
+]
+
+
+def run_demo(out: Path) -> list[StageResult]:
+    """Runs every stage that exists, in order, writing outputs under ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    results: list[StageResult] = []
+    for number, (name, stage) in enumerate(STAGES, start=1):
+        started = time.perf_counter()
+        with console.status(f"[{number}/{len(STAGES)}] {name}"):
+            figures = stage(out)
+        results.append(StageResult(name, time.perf_counter() - started, figures))
+        console.print(f"[green]✓[/] [{number}/{len(STAGES)}] {name}")
+    return results
+
+
+@app.callback(invoke_without_command=True)
+def demo(
+    out: Annotated[Path, typer.Option(help="Where the demo writes its outputs.")] = (
+        REPO_ROOT / "out" / "demo"
+    ),
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """Run the main job end to end on the project's own generated face model.
+
+    Today this covers the stages that have landed (see the README's Status);
+    each later stage (generated face, capture, inverse job, physeme store,
+    synthesis) joins the same list.
+    """
+    results = run_demo(out)
+    if output is OutputFormat.json:
+        print_json([{"stage": r.name, "seconds": r.seconds, **r.figures} for r in results])
+        return
+    table = Table("stage", "seconds", "figures")
+    for r in results:
+        table.add_row(r.name, f"{r.seconds:.2f}", ", ".join(f"{k}={v}" for k, v in r.figures.items()))
+    console.print(table)
+    console.print(f"outputs: {out}")
