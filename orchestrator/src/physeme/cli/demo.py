@@ -81,6 +81,8 @@ def demo(
         return
     table = Table("stage", "seconds", "figures")
     for r in results:
-        table.add_row(r.name, f"{r.seconds:.2f}", ", ".join(f"{k}={v}" for k, v in r.figures.items()))
+        table.add_row(
+            r.name, f"{r.seconds:.2f}", ", ".join(f"{k}={v}" for k, v in r.figures.items())
+        )
     console.print(table)
     console.print(f"outputs: {out}")

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from physeme import __version__
-from physeme.cli import demo, worker
+from physeme.cli import demo, model, worker
 from physeme.cli.common import err_console
 from physeme.errors import PhysemeError
 
@@ -29,6 +29,7 @@ app = typer.Typer(
 )
 app.add_typer(worker.app, name="worker")
 app.add_typer(demo.app, name="demo")
+app.add_typer(model.app, name="model")
 
 
 def _version_callback(value: bool) -> None:

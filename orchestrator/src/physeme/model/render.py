@@ -1,0 +1,110 @@
+"""Pictures of a face model a person can look at: skin, muscles, markers.
+
+Matplotlib (Agg) with a simple Lambert shading of the skin triangles, drawn
+back to front; front and side views side by side in one PNG.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import numpy.typing as npt
+from matplotlib.collections import PolyCollection
+
+FloatArray = npt.NDArray[np.float64]
+
+# (name, view matrix rows: screen-x axis, screen-y axis, toward-viewer axis)
+VIEWS: dict[str, FloatArray] = {
+    "front": np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
+    # Seen from the subject's left (+x): screen-x = −z (face points left on screen).
+    "side": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
+}
+
+
+def render_views(
+    path: Path,
+    skin_vertices: FloatArray,
+    skin_faces: npt.NDArray[np.int64],
+    muscles: Sequence[tuple[str, Sequence[FloatArray]]] = (),
+    markers: FloatArray | None = None,
+    rigid: npt.NDArray[np.bool_] | None = None,
+    title: str = "",
+    views: Sequence[str] = ("front", "side"),
+    skin_alpha: float = 0.55,
+) -> Path:
+    """Writes a PNG with one panel per view.
+
+    Args:
+        skin_vertices: V × 3 mm. skin_faces: F × 3 vertex indices.
+        muscles: (name, list of P × 3 polylines in mm), each drawn in its own colour.
+        markers: M × 3 mm; ``rigid`` marks the head-frame markers (drawn as squares).
+    """
+    fig, axes = plt.subplots(1, len(views), figsize=(6.5 * len(views), 7.5), dpi=110)
+    axes = np.atleast_1d(axes)
+    light = np.array([-0.55, 0.6, 0.6]) / np.linalg.norm([-0.55, 0.6, 0.6])
+    cmap = plt.get_cmap("tab20")
+    for ax, view in zip(axes, views, strict=True):
+        rot = VIEWS[view]
+        # The light is fixed relative to the viewer, so every view is lit from its upper left.
+        v = skin_vertices @ rot.T
+        tri = v[skin_faces]
+        normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
+        facing = normals[:, 2] > 0
+        shade = np.clip(0.25 + 0.75 * (normals @ light), 0.12, 1.0)
+        order = np.argsort(tri[:, :, 2].mean(axis=1))
+        order = order[facing[order]]
+        colors = np.column_stack(
+            [
+                0.93 * shade[order],
+                0.78 * shade[order],
+                0.68 * shade[order],
+                np.full(len(order), skin_alpha),
+            ]
+        )
+        ax.add_collection(
+            PolyCollection(list(tri[order][:, :, :2]), facecolors=colors, edgecolors="none")
+        )
+        for k, (name, fibers) in enumerate(muscles):
+            color = cmap(k % 20)
+            for fiber in fibers:
+                f = np.asarray(fiber) @ rot.T
+                ax.plot(
+                    f[:, 0],
+                    f[:, 1],
+                    color=color,
+                    lw=2.0,
+                    alpha=0.9,
+                    label=name if fiber is fibers[0] else None,
+                )
+        if markers is not None and len(markers):
+            m = markers @ rot.T
+            is_rigid = rigid if rigid is not None else np.zeros(len(m), dtype=bool)
+            ax.scatter(m[~is_rigid, 0], m[~is_rigid, 1], s=6, c="k", zorder=5)
+            ax.scatter(m[is_rigid, 0], m[is_rigid, 1], s=14, c="tab:blue", marker="s", zorder=5)
+        ax.set_aspect("equal")
+        ax.autoscale_view()
+        ax.set_title(view)
+        ax.set_xlabel("mm")
+    if muscles:
+        handles, labels = axes[0].get_legend_handles_labels()
+        fig.legend(
+            handles[: len(muscles)],
+            labels[: len(muscles)],
+            loc="lower center",
+            ncol=5,
+            fontsize=6,
+            frameon=False,
+        )
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.12 if muscles else 0, 1, 1))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,106 @@
+"""The anatomy spec: a directory with ``anatomy.json`` and a labelled ``surface.obj``.
+
+This mirrors the format documented in
+``workers/include/physeme/model/anatomy_spec.h`` (read by ``physeme-model
+build``). Lengths in millimetres, stresses in pascals.
+
+``surface.obj`` is a closed, manifold triangle surface of the flesh volume whose
+faces are grouped by region: ``g skin``, ``g bone_fixed`` (cranium/maxilla
+interface, fixed), ``g bone_jaw`` (mandible interface, moves with the jaw) and
+``g cavity`` (mouth and inner lips, free).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, Field
+
+Vec3 = tuple[float, float, float]
+Region = Literal["skin", "bone_fixed", "bone_jaw", "cavity"]
+REGIONS: tuple[Region, ...] = ("skin", "bone_fixed", "bone_jaw", "cavity")
+
+
+class Material(BaseModel):
+    """Uncoupled Mooney–Rivlin tissue parameters of one region."""
+
+    mu10_pa: float = Field(2500.0, gt=0, description="Mooney–Rivlin μ10 (C10), Pa.")
+    mu01_pa: float = Field(1175.0, ge=0, description="Mooney–Rivlin μ01 (C01), Pa.")
+    kappa_pa: float = Field(25000.0, gt=0, description="Bulk modulus κ, Pa (≥ 10 μ10).")
+    density_kg_m3: float = Field(1040.0, gt=0, description="Tissue density, kg/m³.")
+
+
+class Muscle(BaseModel):
+    """One muscle: fibre polylines through the flesh and a tube radius around them."""
+
+    name: str
+    side: Literal["left", "right", "center"]
+    material: str = "muscle"
+    radius_mm: float = Field(gt=0)
+    sigma_max_pa: float = Field(3.0e5, gt=0, description="Peak isometric fibre stress, Pa.")
+    fibers: list[list[Vec3]] = Field(min_length=1, description="Polylines, origin → insertion.")
+
+
+class Jaw(BaseModel):
+    """The mandible's kinematics: rotation about the TMJ axis and condyle slides."""
+
+    tmj_axis_point: Vec3
+    tmj_axis_direction: Vec3
+    slide_direction: Vec3
+    condyle_left: Vec3
+    condyle_right: Vec3
+    opening_range_deg: tuple[float, float] = (-2.0, 28.0)
+    slide_range_mm: tuple[float, float] = (-1.0, 6.0)
+
+
+class Marker(BaseModel):
+    name: str
+    position: Vec3
+    rigid: bool = False
+
+
+class AnatomySpec(BaseModel):
+    """Everything in ``anatomy.json`` (the surface lives in its own OBJ file)."""
+
+    format: Literal["physeme-anatomy"] = "physeme-anatomy"
+    version: Literal[1] = 1
+    units: Literal["mm"] = "mm"
+    surface: str = "surface.obj"
+    materials: dict[str, Material]
+    default_material: str
+    muscles: list[Muscle]
+    landmarks: dict[str, Vec3]
+    jaw: Jaw
+    markers: list[Marker]
+    extra_bones: list[str] = Field(default_factory=list)
+
+
+def write_spec(
+    out: Path,
+    spec: AnatomySpec,
+    vertices: npt.NDArray[np.float64],
+    faces: npt.NDArray[np.int64],
+    regions: npt.NDArray[np.int64],
+) -> None:
+    """Writes ``anatomy.json`` and the region-grouped ``surface.obj`` into ``out``.
+
+    Args:
+        vertices: V × 3 float64, millimetres.
+        faces: F × 3 int, 0-based, counter-clockwise seen from outside the flesh.
+        regions: F int indices into :data:`REGIONS`.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    lines = ["# Physeme anatomy surface (mm); faces grouped by region"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
+    for region_index, region in enumerate(REGIONS):
+        selected = faces[regions == region_index]
+        if len(selected) == 0:
+            continue
+        lines.append(f"g {region}")
+        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in selected]
+    (out / spec.surface).write_text("\n".join(lines) + "\n")
+    (out / "anatomy.json").write_text(json.dumps(spec.model_dump(mode="json"), indent=1))
