@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from physeme import __version__
-from physeme.cli import demo, model, worker
+from physeme.cli import align, demo, model, worker
 from physeme.cli.common import err_console
 from physeme.errors import PhysemeError
 
@@ -30,6 +30,8 @@ app = typer.Typer(
 app.add_typer(worker.app, name="worker")
 app.add_typer(demo.app, name="demo")
 app.add_typer(model.app, name="model")
+# One command, `physeme align AUDIO ...` (unnamed, so its options follow AUDIO).
+app.add_typer(align.app)
 
 
 def _version_callback(value: bool) -> None:
