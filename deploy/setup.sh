@@ -28,7 +28,9 @@ apt_packages=(
   libeigen3-dev libceres-dev libsuitesparse-dev libopenblas-dev libtbb-dev
   libtet1.5-dev libopenmesh-dev libpcl-dev libmpich-dev libopenexr-dev
   protobuf-compiler libprotobuf-dev libgtest-dev libgmock-dev
+  nlohmann-json3-dev
   espeak-ng sox
+  postgresql   # the store's tests run against a real server on loopback
 )
 if [[ "${SKIP_APT:-0}" != 1 ]]; then
   missing=()
