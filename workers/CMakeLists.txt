@@ -50,7 +50,7 @@ target_link_libraries(physeme
   PUBLIC physeme_proto Eigen3::Eigen TBB::tbb
   PRIVATE physeme::deps)
 
-foreach(module base io worker)
+foreach(module base io worker mesh material fem solve model)
   add_subdirectory(src/${module})
 endforeach()
 
@@ -58,3 +58,11 @@ endforeach()
 add_executable(physeme-worker tools/physeme_worker_main.cc)
 target_link_libraries(physeme-worker PRIVATE physeme::physeme)
 target_compile_options(physeme-worker PRIVATE -Wall -Wextra)
+
+add_executable(physeme-model tools/physeme_model_main.cc)
+target_link_libraries(physeme-model PRIVATE physeme::physeme)
+target_compile_options(physeme-model PRIVATE -Wall -Wextra)
+
+add_executable(physeme-bench-fem tools/physeme_bench_fem_main.cc)
+target_link_libraries(physeme-bench-fem PRIVATE physeme::physeme)
+target_compile_options(physeme-bench-fem PRIVATE -Wall -Wextra)

@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 from physeme.model.generate import (
     MOUTH_HALF_WIDTH,
+    X_HALF_WIDTH,
+    Y_BOTTOM,
+    Y_TOP,
     bone_height,
     build_surface,
     generate_face,
@@ -97,10 +100,16 @@ def test_spec_has_the_atlas_muscles_markers_and_jaw(spec_dir: Path) -> None:
             left = np.array(fibers_l[len(fibers_l) // 2])
             right = np.array(fibers_r[len(fibers_r) // 2])
             np.testing.assert_allclose(left * [-1, 1, 1], right, atol=1e-9)
-    # Every fibre point lies inside the flesh.
+    # Every fibre point lies inside the flesh, away from its cut rim and the mouth.
     for muscle in spec.muscles:
         for fiber in muscle.fibers:
             p = np.array(fiber)
+            assert np.all(np.abs(p[:, 0]) < X_HALF_WIDTH - 1.0), muscle.name
+            assert np.all((p[:, 1] > Y_BOTTOM + 1.0) & (p[:, 1] < Y_TOP - 1.0)), (
+                muscle.name
+            )
+            in_mouth = (np.abs(p[:, 0]) < MOUTH_HALF_WIDTH) & (np.abs(p[:, 1]) < 1.5)
+            assert not in_mouth.any(), muscle.name
             assert np.all(p[:, 2] > bone_height(p[:, 0], p[:, 1]) - 1e-9), muscle.name
             assert np.all(p[:, 2] < skin_height(p[:, 0], p[:, 1]) + 1e-9), muscle.name
     # The zygomaticus major runs from the cheekbone down and in to the mouth corner.

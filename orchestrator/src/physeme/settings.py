@@ -42,19 +42,29 @@ class WorkerSettings(BaseSettings):
 
     def resolve_binary(self) -> Path:
         """Finds the worker executable or raises a PhysemeError saying where it looked."""
-        candidates: list[Path] = []
-        if self.binary is not None:
-            candidates.append(self.binary)
-        else:
-            candidates.append(REPO_ROOT / "build" / "workers" / "physeme-worker")
-            on_path = shutil.which("physeme-worker")
-            if on_path:
-                candidates.append(Path(on_path))
-        for candidate in candidates:
-            if candidate.is_file() and candidate.stat().st_mode & 0o111:
-                return candidate
-        looked = ", ".join(str(c) for c in candidates) or "$PATH"
-        raise PhysemeError(
-            f"physeme-worker not found (looked at {looked}); run `make build` "
-            "or set PHYSEME_WORKER_BINARY"
-        )
+        return find_executable("physeme-worker", self.binary, env_var="PHYSEME_WORKER_BINARY")
+
+
+def find_executable(name: str, override: Path | None = None, env_var: str | None = None) -> Path:
+    """Finds one of the project's C++ executables (physeme-worker, physeme-model, ...).
+
+    Looks at ``override`` if given, else at this checkout's build tree
+    (``build/workers/NAME``), then on ``$PATH``.
+
+    Raises:
+        PhysemeError: not found, naming every place looked at.
+    """
+    candidates: list[Path] = []
+    if override is not None:
+        candidates.append(override)
+    else:
+        candidates.append(REPO_ROOT / "build" / "workers" / name)
+        on_path = shutil.which(name)
+        if on_path:
+            candidates.append(Path(on_path))
+    for candidate in candidates:
+        if candidate.is_file() and candidate.stat().st_mode & 0o111:
+            return candidate
+    looked = ", ".join(str(c) for c in candidates) or "$PATH"
+    hint = f" or set {env_var}" if env_var else ""
+    raise PhysemeError(f"{name} not found (looked at {looked}); run `make build`{hint}")

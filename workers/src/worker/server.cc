@@ -9,6 +9,8 @@
 #include <thread>
 
 #include "physeme/base/versions.h"
+#include "physeme/model/bundle.h"
+#include "physeme/model/sha256.h"
 
 namespace physeme::worker {
 
@@ -31,6 +33,40 @@ v1::Envelope Server::ErrorReply(uint64_t request_id, v1::Error::Code code,
   error->set_code(code);
   error->set_message(message);
   error->set_fatal(fatal);
+  return reply;
+}
+
+v1::Envelope Server::LoadModel(const v1::Envelope& request) {
+  const v1::LoadModel& load = request.load_model();
+  model::LoadedBundle loaded;
+  switch (load.source_case()) {
+    case v1::LoadModel::kPath:
+      loaded = model::ReadBundle(load.path());
+      break;
+    case v1::LoadModel::kBundle:
+      loaded.bundle = model::ParseBundle(load.bundle(), "LoadModel.bundle");
+      loaded.sha256 = model::Sha256Hex(load.bundle());
+      break;
+    case v1::LoadModel::SOURCE_NOT_SET:
+      throw std::invalid_argument("LoadModel: set path (a bundle directory or model.pb) or bundle");
+  }
+  mesh::TetMesh mesh = model::ToTetMesh(loaded.bundle);
+  auto next = std::make_unique<const LoadedModel>(
+      LoadedModel{std::move(loaded.bundle), std::move(mesh), std::move(loaded.sha256)});
+  v1::Envelope reply = Reply(request);
+  v1::ModelLoaded* done = reply.mutable_model_loaded();
+  done->set_nodes(static_cast<uint32_t>(next->mesh.num_nodes()));
+  done->set_tets(static_cast<uint32_t>(next->mesh.num_tets()));
+  done->set_muscles(static_cast<uint32_t>(next->bundle.muscles_size()));
+  done->set_markers(static_cast<uint32_t>(next->bundle.markers_size()));
+  done->set_fixed_nodes(static_cast<uint32_t>(next->mesh.fixed_nodes().size()));
+  done->set_jaw_nodes(static_cast<uint32_t>(next->mesh.jaw_nodes().size()));
+  done->set_free_nodes(static_cast<uint32_t>(next->mesh.free_nodes().size()));
+  done->set_bundle_sha256(next->sha256);
+  done->set_volume_m3(next->mesh.total_volume());
+  std::cerr << "physeme-worker: loaded model " << next->sha256.substr(0, 12) << " ("
+            << next->mesh.num_tets() << " tets, " << next->mesh.num_nodes() << " nodes)\n";
+  model_ = std::move(next);
   return reply;
 }
 
@@ -72,6 +108,9 @@ bool Server::Handle(const v1::Envelope& request,
       emit(std::move(reply));
       return true;
     }
+    case v1::Envelope::kLoadModel:
+      emit(LoadModel(request));
+      return true;
     case v1::Envelope::kShutdown: {
       v1::Envelope reply = Reply(request);
       reply.mutable_shutdown_reply();

@@ -2,6 +2,13 @@
 
 #include <gtest/gtest.h>
 
+#include <filesystem>
+#include <fstream>
+
+#include "../model/test_spec.h"
+#include "physeme/model/builder.h"
+#include "physeme/model/bundle.h"
+
 namespace physeme::worker {
 namespace {
 
@@ -136,6 +143,99 @@ TEST(Server, WrongSchemaAndEmptyBodyAreRejected) {
   EXPECT_EQ(session.replies[1].error().code(), v1::Error::UNKNOWN_REQUEST);
   EXPECT_EQ(session.replies[2].error().code(), v1::Error::UNKNOWN_REQUEST);
   EXPECT_EQ(session.replies[2].request_id(), 11u);
+}
+
+// One small bundle built from the model tests' spec.
+class LoadModelTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    dir_ = new std::filesystem::path(model::testing::TempDir("server"));
+    model::testing::WriteTestSpec(*dir_ / "spec");
+    model::BuildOptions options;
+    options.target_tets = 1500;
+    model::BuildModelDirectory((*dir_ / "spec").string(), (*dir_ / "bundle").string(), options);
+  }
+  static void TearDownTestSuite() {
+    std::filesystem::remove_all(*dir_);
+    delete dir_;
+  }
+  static std::filesystem::path* dir_;
+};
+std::filesystem::path* LoadModelTest::dir_ = nullptr;
+
+v1::Envelope LoadPath(uint64_t id, const std::string& path) {
+  v1::Envelope load = Request(id);
+  load.mutable_load_model()->set_path(path);
+  return load;
+}
+
+TEST_F(LoadModelTest, LoadsABuiltBundleByPathOrBytes) {
+  const model::LoadedBundle expected = model::ReadBundle((*dir_ / "bundle").string());
+  std::ifstream in(*dir_ / "bundle" / "model.pb", std::ios::binary);
+  const std::string bytes(std::istreambuf_iterator<char>(in), {});
+  v1::Envelope by_bytes = Request(2);
+  by_bytes.mutable_load_model()->set_bundle(bytes);
+
+  Server server(ServerOptions{});
+  EXPECT_EQ(server.model(), nullptr);
+  io::StringSource input(Frame(LoadPath(1, (*dir_ / "bundle").string())) + Frame(by_bytes));
+  io::StringSink output;
+  EXPECT_EQ(server.Serve(&input, &output), kExitOk);
+  const std::vector<v1::Envelope> replies = ReadAll(output.bytes());
+  ASSERT_EQ(replies.size(), 2u);
+  for (const v1::Envelope& reply : replies) {
+    ASSERT_TRUE(reply.has_model_loaded()) << reply.DebugString();
+    const v1::ModelLoaded& loaded = reply.model_loaded();
+    EXPECT_EQ(loaded.tets(), static_cast<uint32_t>(expected.bundle.tets_size() / 4));
+    EXPECT_EQ(loaded.nodes(), static_cast<uint32_t>(expected.bundle.nodes_size() / 3));
+    EXPECT_EQ(loaded.muscles(), 3u);
+    EXPECT_EQ(loaded.markers(), 7u);
+    EXPECT_EQ(loaded.fixed_nodes(), static_cast<uint32_t>(expected.bundle.fixed_nodes_size()));
+    EXPECT_EQ(loaded.jaw_nodes(), static_cast<uint32_t>(expected.bundle.jaw_nodes_size()));
+    EXPECT_EQ(loaded.fixed_nodes() + loaded.jaw_nodes() + loaded.free_nodes(), loaded.nodes());
+    EXPECT_EQ(loaded.bundle_sha256(), expected.sha256);
+    EXPECT_NEAR(loaded.volume_m3(), 93.6e-6, 1e-12);
+  }
+  EXPECT_EQ(replies[1].request_id(), 2u);
+  ASSERT_NE(server.model(), nullptr);
+  EXPECT_EQ(server.model()->mesh.num_tets(), expected.bundle.tets_size() / 4);
+  EXPECT_EQ(server.model()->sha256, expected.sha256);
+}
+
+TEST_F(LoadModelTest, CorruptBundlesAreInvalidArgumentsAndKeepTheOldModel) {
+  const std::filesystem::path corrupt = *dir_ / "corrupt.pb";
+  std::ofstream(corrupt, std::ios::binary) << "\x0a\xff\xff\xff\x0f not a bundle";
+  model::LoadedBundle good = model::ReadBundle((*dir_ / "bundle").string());
+  v1::ModelBundle bad_index = good.bundle;
+  bad_index.set_tets(5, 1 << 20);
+  v1::Envelope bad_bytes = Request(4);
+  bad_bytes.mutable_load_model()->set_bundle(model::SerializeBundle(bad_index));
+  v1::Envelope no_source = Request(5);
+  no_source.mutable_load_model();
+
+  Server server(ServerOptions{});
+  io::StringSource input(Frame(LoadPath(1, (*dir_ / "bundle").string())) +
+                         Frame(LoadPath(2, corrupt.string())) +
+                         Frame(LoadPath(3, (*dir_ / "missing").string())) + Frame(bad_bytes) +
+                         Frame(no_source));
+  io::StringSink output;
+  EXPECT_EQ(server.Serve(&input, &output), kExitOk);
+  const std::vector<v1::Envelope> replies = ReadAll(output.bytes());
+  ASSERT_EQ(replies.size(), 5u);
+  EXPECT_TRUE(replies[0].has_model_loaded());
+  const char* expected_text[] = {"not a valid ModelBundle", "cannot open",
+                                 "LoadModel.bundle: tets[5] = 1048576 is out of range",
+                                 "set path"};
+  for (int i = 1; i < 5; ++i) {
+    ASSERT_TRUE(replies[i].has_error()) << i;
+    EXPECT_EQ(replies[i].request_id(), static_cast<uint64_t>(i + 1));
+    EXPECT_EQ(replies[i].error().code(), v1::Error::INVALID_ARGUMENT) << replies[i].error().message();
+    EXPECT_FALSE(replies[i].error().fatal());
+    EXPECT_NE(replies[i].error().message().find(expected_text[i - 1]), std::string::npos)
+        << replies[i].error().message();
+  }
+  ASSERT_NE(server.model(), nullptr);
+  EXPECT_EQ(server.model()->sha256, good.sha256);
 }
 
 }  // namespace

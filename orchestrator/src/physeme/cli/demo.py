@@ -6,6 +6,7 @@ order, with its progress shown and its figures reported at the end.
 
 from __future__ import annotations
 
+import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -16,7 +17,12 @@ import typer
 from rich.table import Table
 
 from physeme.cli.common import OutputFormat, console, print_json
-from physeme.settings import REPO_ROOT
+from physeme.errors import PhysemeError
+from physeme.model.bundle import muscle_tet_centroids_mm, read_bundle
+from physeme.model.generate import generate_face
+from physeme.model.render import render_views
+from physeme.settings import REPO_ROOT, find_executable
+from physeme.v1 import worker_pb2 as pb
 from physeme.worker.process import WorkerProcess, ping
 
 app = typer.Typer(help="Run the end-to-end demo.")
@@ -42,8 +48,62 @@ def _stage_worker(out: Path) -> dict[str, object]:
     }
 
 
+#: The demo model's resolution (about this many tets; see physeme model generate).
+DEMO_TETS = 30_000
+
+
+def _stage_generate_face(out: Path) -> dict[str, object]:
+    spec = generate_face(out / "face-spec", target_tets=DEMO_TETS)
+    return {"muscles": len(spec.muscles), "markers": len(spec.markers)}
+
+
+def _stage_build_model(out: Path) -> dict[str, object]:
+    bundle = out / "face-model"
+    args = [
+        str(find_executable("physeme-model")),
+        "build",
+        str(out / "face-spec"),
+        str(bundle),
+        "--tets",
+        str(DEMO_TETS),
+        "--force",
+        "--output",
+        "json",
+    ]
+    result = subprocess.run(args, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        raise PhysemeError(f"building the demo model failed: {result.stderr.strip()}")
+    model = read_bundle(bundle)
+    render = render_views(
+        out / "face-model.png",
+        model.nodes_m * 1e3,
+        model.skin_triangles,
+        markers=model.marker_positions_m() * 1e3,
+        rigid=model.marker_rigid,
+        muscle_points=muscle_tet_centroids_mm(model),
+        title=f"demo face model: {len(model.tets)} tets",
+        skin_alpha=0.35,
+    )
+    return {"tets": len(model.tets), "nodes": len(model.nodes_m), "render": str(render)}
+
+
+def _stage_load_model(out: Path) -> dict[str, object]:
+    with WorkerProcess() as worker:
+        started = time.perf_counter()
+        loaded = worker.request(pb.LoadModel(path=str(out / "face-model"))).model_loaded
+        seconds = time.perf_counter() - started
+    return {
+        "free_nodes": loaded.free_nodes,
+        "load_s": round(seconds, 3),
+        "sha256": loaded.bundle_sha256[:12],
+    }
+
+
 STAGES: list[tuple[str, Callable[[Path], dict[str, object]]]] = [
     ("start a physeme-worker (protocol handshake + ping)", _stage_worker),
+    ("generate the anatomical face (spec: surface, 39 muscles, markers)", _stage_generate_face),
+    ("build the simulation model (TetGen) and render it", _stage_build_model),
+    ("load the model into a worker", _stage_load_model),
 ]
 
 

@@ -3,16 +3,25 @@
 from __future__ import annotations
 
 import json
+import subprocess
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 import typer
+from rich.table import Table
 
 from physeme.cli.common import OutputFormat, console, print_json
-from physeme.model.generate import build_surface, generate_face, surface_spacing_for
+from physeme.errors import PhysemeError
+from physeme.model.bundle import muscle_tet_centroids_mm, read_bundle
+from physeme.model.generate import (
+    build_surface,
+    generate_face,
+    surface_spacing_for,
+)
 from physeme.model.render import render_views
 from physeme.model.spec import REGIONS
+from physeme.settings import find_executable
 
 app = typer.Typer(help="Make and inspect face models (anatomy specs and model bundles).")
 
@@ -34,7 +43,8 @@ def generate_command(
     thick over a fixed maxilla/cranium interface and a jaw-driven mandible
     interface, 39 muscles and ~250 markers. A PNG (front and side: skin, muscles,
     markers) is written beside it as preview.png. Build the simulation model
-    from it with `physeme-model build OUT BUNDLE --tets N`.
+    from it with `physeme-model build OUT BUNDLE --tets N`. Below about
+    27,000 tets the face's thin regions (a 5 mm forehead) set the resolution floor.
     """
     spec = generate_face(out, target_tets=tets, seed=seed)
     surface = build_surface(surface_spacing_for(tets))
@@ -66,3 +76,58 @@ def generate_command(
             f"({summary['rigid_markers']} rigid), surface of {summary['surface_triangles']} "
             f"triangles; preview {preview}"
         )
+
+
+@app.command("info")
+def info_command(
+    bundle: Annotated[Path, typer.Argument(help="A model bundle directory (physeme-model build).")],
+    render: Annotated[
+        Path | None, typer.Option(help="Write front/side renders of the model to this PNG.")
+    ] = None,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """Counts and mesh quality of a model bundle (tets, nodes, muscles, markers, dihedral
+    angles, radius-edge ratios, tets per muscle, node sets), and optionally a PNG of
+    the skin, the muscles' tets (coloured) and the markers (rigid ones as squares)."""
+    binary = find_executable("physeme-model")
+    result = subprocess.run(
+        [str(binary), "info", str(bundle), "--output", "json"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if result.returncode != 0:
+        raise PhysemeError(
+            result.stderr.strip().splitlines()[-1]
+            if result.stderr
+            else f"physeme-model info failed ({result.returncode})"
+        )
+    info = json.loads(result.stdout)
+    if render is not None:
+        model = read_bundle(bundle)
+        render_views(
+            render,
+            model.nodes_m * 1e3,
+            model.skin_triangles,
+            markers=model.marker_positions_m() * 1e3,
+            rigid=model.marker_rigid,
+            muscle_points=muscle_tet_centroids_mm(model),
+            title=f"{bundle.name}: {info['tets']} tets, {info['muscles']} muscles, "
+            f"{info['markers']} markers",
+            skin_alpha=0.35,
+        )
+        info["render"] = str(render)
+    if output is OutputFormat.json:
+        print_json(info)
+        return
+    table = Table("quantity", "value")
+    for key, value in info.items():
+        if isinstance(value, dict):
+            continue
+        table.add_row(key, f"{value:.4g}" if isinstance(value, float) else str(value))
+    console.print(table)
+    per_muscle = info.get("tets_per_muscle", {})
+    if per_muscle:
+        console.print("tets per muscle: " + ", ".join(f"{k} {v}" for k, v in per_muscle.items()))

@@ -279,7 +279,7 @@ def muscles() -> list[Muscle]:
         ("depressor_anguli_oris", (38, -46, 0.2), (26, -2, 0.55), 3.0, 8),
         ("depressor_labii_inferioris", (18, -40, 0.2), (10, -8, 0.6), 3.0, 7),
         ("mentalis", (6, -21, 0.15), (7, -40, 0.7), 3.0, 4),
-        ("platysma", (46, -52, 0.4), (30, -18, 0.55), 3.5, 12),
+        ("platysma", (46, -47, 0.4), (30, -18, 0.55), 3.5, 12),
         ("masseter", (62, 32, 0.2), (60, -42, 0.3), 4.5, 10),
         ("frontalis", (26, 106, 0.3), (26, 78, 0.5), 3.0, 22),
         ("corrugator", (8, 77, 0.2), (28, 82, 0.55), 2.5, 4),
@@ -385,15 +385,28 @@ def landmarks() -> dict[str, Vec3]:
     }
 
 
+# Tets that TetGen (quality 1.5) makes for this face as a function of the
+# surface spacing h, measured: N(h) ≈ A / h² + B (h = 5, 7, 9 mm → 46.8k, 32.6k,
+# 27.4k tets). The floor B comes from the thin regions (5 mm forehead): quality
+# tets cannot be much larger than the flesh is thick.
+_TETS_PER_INV_SPACING2 = 700_000.0
+_TETS_FLOOR = 18_800.0
+MIN_SPACING_MM = 2.0
+MAX_SPACING_MM = 9.0
+
+
 def surface_spacing_for(target_tets: int) -> float:
-    """Grid spacing of the surfaces that suits a volume mesh of about ``target_tets``."""
-    xs = np.linspace(-X_HALF_WIDTH, X_HALF_WIDTH, 60)
-    ys = np.linspace(Y_BOTTOM, Y_TOP, 60)
-    gx, gy = np.meshgrid(xs, ys)
-    thickness = skin_height(gx, gy) - bone_height(gx, gy)
-    volume = float(thickness.mean()) * (2 * X_HALF_WIDTH) * (Y_TOP - Y_BOTTOM)
-    edge = (6.0 * math.sqrt(2.0) * volume / target_tets) ** (1.0 / 3.0)
-    return float(np.clip(1.2 * edge, 1.6, 6.0))
+    """Grid spacing (mm) of the skin and bone surfaces for a model of about
+    ``target_tets`` tets; below ~27k tets the spacing saturates at 9 mm (the
+    resolution floor of this face at quality 1.5)."""
+    excess = max(float(target_tets) - _TETS_FLOOR, 1.0)
+    spacing = math.sqrt(_TETS_PER_INV_SPACING2 / excess)
+    return float(np.clip(spacing, MIN_SPACING_MM, MAX_SPACING_MM))
+
+
+def min_achievable_tets() -> int:
+    """About the fewest tets the builder can make of this face at quality 1.5."""
+    return int(_TETS_FLOOR + _TETS_PER_INV_SPACING2 / MAX_SPACING_MM**2)
 
 
 def generate_face(out: Path, target_tets: int = 30000, seed: int = 0) -> AnatomySpec:

@@ -37,12 +37,15 @@ def render_views(
     title: str = "",
     views: Sequence[str] = ("front", "side"),
     skin_alpha: float = 0.55,
+    muscle_points: Sequence[tuple[str, FloatArray]] = (),
 ) -> Path:
     """Writes a PNG with one panel per view.
 
     Args:
         skin_vertices: V × 3 mm. skin_faces: F × 3 vertex indices.
         muscles: (name, list of P × 3 polylines in mm), each drawn in its own colour.
+        muscle_points: (name, K × 3 points in mm), e.g. a built model's muscle tet
+            centroids, drawn as dots in the muscle's colour.
         markers: M × 3 mm; ``rigid`` marks the head-frame markers (drawn as squares).
     """
     fig, axes = plt.subplots(1, len(views), figsize=(6.5 * len(views), 7.5), dpi=110)
@@ -83,6 +86,11 @@ def render_views(
                     alpha=0.9,
                     label=name if fiber is fibers[0] else None,
                 )
+        for k, (name, points) in enumerate(muscle_points):
+            if len(points) == 0:
+                continue
+            p = np.asarray(points) @ rot.T
+            ax.scatter(p[:, 0], p[:, 1], s=2, color=cmap(k % 20), alpha=0.6, label=name)
         if markers is not None and len(markers):
             m = markers @ rot.T
             is_rigid = rigid if rigid is not None else np.zeros(len(m), dtype=bool)
@@ -92,18 +100,19 @@ def render_views(
         ax.autoscale_view()
         ax.set_title(view)
         ax.set_xlabel("mm")
-    if muscles:
+    legend_count = len(muscles) + len(muscle_points)
+    if legend_count:
         handles, labels = axes[0].get_legend_handles_labels()
         fig.legend(
-            handles[: len(muscles)],
-            labels[: len(muscles)],
+            handles[:legend_count],
+            labels[:legend_count],
             loc="lower center",
             ncol=5,
             fontsize=6,
             frameon=False,
         )
     fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.12 if muscles else 0, 1, 1))
+    fig.tight_layout(rect=(0, 0.12 if legend_count else 0, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)

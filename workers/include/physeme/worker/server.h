@@ -9,16 +9,24 @@
 // loop with a non-zero status.
 //
 // Requests are handled one at a time, in order. Handlers for requests that
-// later modules add (LoadModel, Forward, InvertShard) register through
-// `Handle`'s dispatch on the body case.
+// later modules add (Forward, InvertShard) register through `Handle`'s
+// dispatch on the body case.
+//
+// LoadModel reads a model bundle (model/bundle.h), validates it, builds its
+// mesh::TetMesh and keeps both as the worker's model, replacing the previous
+// one only when the new one is valid (an invalid bundle is answered with
+// INVALID_ARGUMENT naming the field, and the old model stays).
 #pragma once
 
 #include <chrono>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <string>
 
 #include "physeme/io/delimited.h"
+#include "physeme/mesh/tet_mesh.h"
+#include "physeme/v1/model.pb.h"
 #include "physeme/v1/worker.pb.h"
 
 namespace physeme::worker {
@@ -37,6 +45,13 @@ enum ExitStatus : int {
   kExitIoError = 4,         // reading or writing the pipes failed
 };
 
+// The model a worker holds after LoadModel. Immutable.
+struct LoadedModel {
+  v1::ModelBundle bundle;
+  mesh::TetMesh mesh;
+  std::string sha256;  // Of the serialized bundle (hex).
+};
+
 class Server {
  public:
   explicit Server(ServerOptions options);
@@ -46,14 +61,22 @@ class Server {
 
   // Handles one decoded request; `emit` receives each reply in order.
   // Returns false when the worker should stop after this request.
+  // Throws std::invalid_argument for an invalid request (Serve turns it into
+  // an INVALID_ARGUMENT Error).
   bool Handle(const v1::Envelope& request, const std::function<void(v1::Envelope)>& emit);
+
+  // The loaded model, or null before the first successful LoadModel.
+  const LoadedModel* model() const { return model_.get(); }
 
  private:
   v1::Envelope Reply(const v1::Envelope& request) const;
   v1::Envelope ErrorReply(uint64_t request_id, v1::Error::Code code, const std::string& message,
                           bool fatal) const;
 
+  v1::Envelope LoadModel(const v1::Envelope& request);
+
   ServerOptions options_;
+  std::unique_ptr<const LoadedModel> model_;
   std::chrono::steady_clock::time_point started_;
 };
 

@@ -1,0 +1,74 @@
+"""``physeme bench ...``: benchmarks that print a table and write JSON (not tests)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.table import Table
+
+from physeme.cli.common import OutputFormat, console, print_json
+from physeme.errors import PhysemeError
+from physeme.settings import find_executable
+
+app = typer.Typer(help="Benchmarks: speed and memory, measured in one run on this machine.")
+
+FEM_COLUMNS = (
+    "tets",
+    "dof",
+    "assembly_s",
+    "factor_s",
+    "newton_iter_s",
+    "frame_s",
+    "frame_over_factor",
+    "peak_mem_mb",
+)
+
+
+def _run_json(args: list[str]) -> dict[str, Any]:
+    result = subprocess.run(args, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        tail = result.stderr.strip().splitlines()[-3:]
+        raise PhysemeError(f"{Path(args[0]).name} failed ({result.returncode}): {' | '.join(tail)}")
+    data: dict[str, Any] = json.loads(result.stdout)
+    return data
+
+
+@app.command("fem")
+def fem_command(
+    tets: Annotated[
+        list[int] | None,
+        typer.Option("--tets", help="Approximate tet counts to measure (repeatable)."),
+    ] = None,
+    million: Annotated[bool, typer.Option(help="Also measure a ~1M-tet shell (slow).")] = False,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+    json_out: Annotated[Path | None, typer.Option(help="Also write the JSON to this file.")] = None,
+) -> None:
+    """FEM core on face-like shells: assembly, factorization, Newton iteration, a
+    warm-started frame (seconds and as a multiple of one factorization; goal ≤ 1.5)
+    and peak memory. Each size runs in its own process so peak memory is its own."""
+    sizes = list(tets) if tets else [10_000, 100_000]
+    if million:
+        sizes.append(1_000_000)
+    binary = str(find_executable("physeme-bench-fem"))
+    rows: list[dict[str, Any]] = []
+    for size in sizes:
+        with console.status(f"measuring ~{size} tets"):
+            rows += _run_json([binary, "--tets", str(size), "--output", "json"])["rows"]
+    report = {"rows": rows}
+    if json_out is not None:
+        json_out.write_text(json.dumps(report, indent=1))
+    if output is OutputFormat.json:
+        print_json(report)
+        return
+    table = Table(*FEM_COLUMNS)
+    for row in rows:
+        table.add_row(
+            *(f"{row[c]:.4g}" if isinstance(row[c], float) else str(row[c]) for c in FEM_COLUMNS)
+        )
+    console.print(table)

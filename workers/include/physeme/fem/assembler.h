@@ -1,0 +1,135 @@
+// Assembly of the flesh's total energy E(x, a), internal forces f = −∂E/∂x_F
+// and stiffness K_FF = ∂²E/∂x_F² over the free degrees of freedom.
+//
+// E(x, a) = Σ_tets V_t [W_MR(F_t; region) + W_fiber(F_t; a_{muscle(t)})]
+// (material/mooney_rivlin.h, material/fiber.h). Positions x are #nodes × 3
+// (metres, mesh::NodeMatrix); fixed and jaw-driven nodes take whatever x
+// holds (use ApplyJaw to place the jaw nodes for θ). Activations a: one per
+// muscle (#muscles), dimensionless, normally in [0, 1].
+//
+// Free DOF numbering: node n (free) owns dofs 3·k + c where k is n's index in
+// mesh.free_nodes() and c ∈ {x, y, z}. Forces are in N, stiffness in N/m.
+//
+// The stiffness pattern of K_FF is computed once at construction: an Eigen
+// column-major sparse matrix holding the UPPER triangle (row ≤ col), as
+// CHOLMOD's stype = 1 expects. MakeStiffness() returns a matrix with that
+// pattern; Evaluate() refills its values in place through per-tet scatter
+// indices (the pattern never changes, so a symbolic factorization can be
+// reused). Tets are greedily colored so that tets of one color share no node;
+// each color is assembled in parallel with TBB without locks, and the result
+// is deterministic (bitwise independent of the thread count).
+//
+// Activations enter linearly: f = f₀(x) + Σᵢ aᵢ gᵢ(x) with gᵢ the force of
+// muscle i at unit activation (UnitActivationForces).
+//
+// User errors (wrong sizes, non-finite x or a, bad parameters) throw
+// std::invalid_argument. The Assembler keeps a reference to the mesh, which
+// must outlive it. Const methods may be called from several threads at once
+// on different output objects.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/SparseCore>
+#include <string>
+#include <vector>
+
+#include "physeme/fem/jaw.h"
+#include "physeme/material/fiber.h"
+#include "physeme/material/kernel.h"
+#include "physeme/material/mooney_rivlin.h"
+#include "physeme/mesh/tet_mesh.h"
+
+namespace physeme::fem {
+
+// Upper triangle of the free-DOF stiffness, column-major, compressed.
+using StiffnessMatrix = Eigen::SparseMatrix<double, Eigen::ColMajor, int>;
+
+struct Materials {
+  // Tissue parameters per material region id; needs ≥ mesh.num_materials()
+  // entries (one default region if left empty).
+  std::vector<material::MooneyRivlinParams> regions;
+  // Fiber parameters per muscle id; empty = defaults for every muscle, else
+  // ≥ mesh.num_muscles() entries.
+  std::vector<material::FiberParams> muscles;
+
+  bool IsValid(std::string* why) const;
+};
+
+// What one assembly pass reports.
+struct AssemblySummary {
+  double energy = 0.0;        // E(x, a), J.
+  double energy_magnitude = 0.0;  // Σ_tets |E_t|, J: the scale of E's round-off.
+  int indefinite_tets = 0;    // Tets whose Hessian PSD projection changes (if computed).
+  double seconds = 0.0;       // Wall time of the pass.
+};
+
+class Assembler {
+ public:
+  // Throws std::invalid_argument if materials or jaw are invalid or do not
+  // cover the mesh's material/muscle ids.
+  Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw = {});
+
+  const mesh::TetMesh& mesh() const { return mesh_; }
+  const JawFrame& jaw() const { return jaw_; }
+  int num_free_dofs() const { return 3 * static_cast<int>(mesh_.free_nodes().size()); }
+  int num_muscles() const { return mesh_.num_muscles(); }
+  // Free index of each node (−1 for fixed and jaw nodes); dofs are 3·index + c.
+  const std::vector<int>& free_index() const { return free_index_; }
+  int num_colors() const { return static_cast<int>(colors_.size()); }
+
+  // Empty K_FF with the fixed pattern (upper triangle), values zero.
+  StiffnessMatrix MakeStiffness() const;
+
+  // One pass over all tets. Always computes the energy. `forces` (resized to
+  // #free dofs) receives f_F = −∂E/∂x_F if non-null; `stiffness` (from
+  // MakeStiffness) receives K_FF of `kind` (kExact or kProjected) if non-null.
+  // `count_indefinite` makes the summary count the tets whose PSD projection
+  // changes their Hessian (costs one SVD per tet in kExact mode).
+  AssemblySummary Evaluate(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
+                           material::HessianKind kind, Eigen::VectorXd* forces,
+                           StiffnessMatrix* stiffness, bool count_indefinite = false) const;
+
+  // E(x, a) only.
+  double Energy(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations) const;
+
+  // Internal forces −∂E/∂x on every node (#nodes × 3, N): at fixed and jaw
+  // nodes this is minus the reaction the support must supply.
+  mesh::NodeMatrix NodalForces(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations) const;
+
+  // gᵢ: free-DOF forces of each muscle at unit activation without passive
+  // part (#free dofs × #muscles, dense). ∂f_F/∂aᵢ = gᵢ exactly.
+  Eigen::MatrixXd UnitActivationForces(const mesh::NodeMatrix& x) const;
+
+  // Sets the jaw nodes of x to their positions for θ (see jaw.h).
+  void ApplyJaw(const Eigen::Vector3d& theta, mesh::NodeMatrix* x) const;
+
+  // ∂x_J/∂θ for every node (#nodes·3 × 3; zero rows for non-jaw nodes).
+  Eigen::MatrixXd JawMotion(const Eigen::Vector3d& theta) const;
+
+  // ∂f_F/∂θ = −K_FJ ∂x_J/∂θ (#free dofs × 3, N per unit θ) at x, with the
+  // element Hessians of `kind`.
+  Eigen::MatrixXd JawForceSensitivity(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
+                                      const Eigen::Vector3d& theta,
+                                      material::HessianKind kind) const;
+
+  // Throws std::invalid_argument unless x is #nodes × 3 and finite and a has
+  // #muscles finite entries.
+  void CheckInputs(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations) const;
+
+ private:
+  // Calls body(tet) for every tet, color by color, in parallel within a color.
+  template <typename Body>
+  void ForEachTetColored(const Body& body) const;
+
+  const mesh::TetMesh& mesh_;
+  Materials materials_;
+  JawFrame jaw_;
+  std::vector<int> free_index_;
+  std::vector<std::vector<int>> colors_;  // Tets of each color.
+  StiffnessMatrix pattern_;
+  // Per tet, for the 78 local pairs (p ≤ q) of its 12 dofs: index into the
+  // value array of K_FF, or −1 where a dof is not free.
+  std::vector<int> scatter_;
+};
+
+}  // namespace physeme::fem

@@ -1,0 +1,80 @@
+// The model builder: anatomy spec → TetGen mesh → model bundle.
+//
+// BuildModel meshes the flesh volume with TetGen (constrained, quality
+// Delaunay: switches "pzq<quality>a<max volume>Q", boundary faces keep their
+// region as TetGen facet markers), then derives
+//   - node sets: nodes on bone_fixed faces are fixed, nodes on bone_jaw faces
+//     move with the jaw (a node on both is fixed; the sets are disjoint);
+//   - per-tet muscle membership: a tet belongs to a muscle when its centroid
+//     lies within radius_mm of one of the muscle's fiber polylines (or inside
+//     its closed surface); where tubes overlap the muscle whose fibers are
+//     nearest wins;
+//   - per-tet unit fiber direction: the tangents of the muscle's 3 nearest
+//     polyline segments, sign-aligned with the nearest one and blended with
+//     inverse-square-distance weights (smooth along bends);
+//   - material ids (the muscle's material in muscle tets, the default one
+//     elsewhere), skin and cavity triangles (outward), markers embedded on
+//     their closest skin triangle (barycentric + signed normal offset),
+//     landmarks and the jaw frame, all in metres.
+//
+// "About N tets": the first TetGen run uses a max tet volume of
+// 1.1 · V / N (V = enclosed volume); if the count is off by more than 15% it
+// is rescaled by the ratio and TetGen runs once more. The result is
+// deterministic for a given spec and options (`seed` permutes TetGen's
+// insertion order; 0 keeps the file's order).
+//
+// Quality: TetGen refines until every tet's radius-edge ratio is ≤ `quality`,
+// except where it rejects the Steiner point at a bad tet's circumcentre
+// (inside a vertex's protecting ball near sharp or small input features,
+// nearly on an existing vertex, or on a boundary face it may not split).
+// Only bounds ≥ 2 are guaranteed; below that a few tets (typically < 0.1%,
+// next to the boundary) may exceed the bound. `physeme-model info` reports
+// them as tets_above_quality_bound.
+//
+// Errors a user can cause (invalid spec, a muscle that gets no tets, a marker
+// farther than max_marker_distance_mm from the skin, TetGen refusing the
+// surface) throw std::invalid_argument. Thread-safe (TetGen keeps no globals).
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+#include "physeme/model/anatomy_spec.h"
+#include "physeme/v1/model.pb.h"
+
+namespace physeme::model {
+
+struct BuildOptions {
+  int target_tets = 20000;               // About this many tets (≥ 100).
+  double quality = 1.5;                  // Radius-edge ratio bound, TetGen -q (≥ 1.1).
+  uint64_t seed = 0;                     // 0 = input order; else permutes TetGen's input.
+  double max_marker_distance_mm = 10.0;  // Markers farther from the skin are an error.
+
+  bool IsValid(std::string* why) const;
+};
+
+struct BuildSummary {
+  int tetgen_runs = 0;
+  double max_volume_mm3 = 0;          // TetGen's `a` in the final run.
+  std::string tetgen_switches;
+  int tets = 0;
+  int nodes = 0;
+  double max_marker_distance_mm = 0;
+  double seconds = 0;
+  std::string bundle_sha256;          // Set by BuildModelDirectory.
+  // Non-empty when the result deserves the user's attention (e.g. the tet
+  // count is far from the target because the surface's own triangle size
+  // forces a finer mesh).
+  std::string note;
+};
+
+// Throws std::invalid_argument (see top).
+v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
+                           BuildSummary* summary = nullptr);
+
+// ReadAnatomySpec + BuildModel + WriteBundle: nothing is written to
+// `out_dir` unless everything succeeds.
+BuildSummary BuildModelDirectory(const std::string& spec_dir, const std::string& out_dir,
+                                 const BuildOptions& options, bool overwrite = false);
+
+}  // namespace physeme::model

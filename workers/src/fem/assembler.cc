@@ -1,0 +1,388 @@
+#include "physeme/fem/assembler.h"
+
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <array>
+#include <chrono>
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+#include "physeme/material/element.h"
+
+namespace physeme::fem {
+namespace {
+
+using material::HessianKind;
+using material::Matrix12d;
+using material::Vector12d;
+
+constexpr int kLocalPairs = 78;  // p ≤ q over 12 local dofs.
+constexpr int kMaxColors = 256;
+
+struct TetState {
+  double energy = 0.0;
+  Vector12d forces;
+  Matrix12d stiffness;
+  bool indefinite = false;
+};
+
+material::TetNodes Gather(const mesh::TetMesh& mesh, const mesh::NodeMatrix& x, int t) {
+  material::TetNodes nodes;
+  for (int c = 0; c < 4; ++c) nodes.row(c) = x.row(mesh.tets()(t, c));
+  return nodes;
+}
+
+// Energy, forces and (optionally) stiffness of one tet; MR plus the fiber of
+// its muscle at activation a, or only the fiber's unit-activation part.
+void EvaluateTet(const mesh::TetMesh& mesh, const Materials& materials, int t,
+                 const mesh::NodeMatrix& x, const Eigen::VectorXd& activations, HessianKind kind,
+                 bool want_forces, bool count_indefinite, bool unit_activation_only,
+                 TetState* state) {
+  const Eigen::Matrix3d f = material::DeformationGradient(Gather(mesh, x, t), mesh.dm_inverse(t));
+  const double volume = mesh.rest_volume(t);
+  const int muscle = mesh.muscle_id(t);
+  Eigen::Matrix3d stress = Eigen::Matrix3d::Zero();
+  material::Matrix9d hessian = material::Matrix9d::Zero();
+  state->energy = 0.0;
+  state->indefinite = false;
+  if (!unit_activation_only) {
+    const material::KernelResult iso =
+        material::EvaluateMooneyRivlin(materials.regions[mesh.material_id(t)], f, kind);
+    state->energy += iso.energy;
+    stress += iso.stress;
+    hessian += iso.hessian;
+    state->indefinite |= iso.projection_changed;
+    if (count_indefinite && kind != HessianKind::kProjected) {
+      state->indefinite |= material::EvaluateMooneyRivlin(materials.regions[mesh.material_id(t)], f,
+                                                          HessianKind::kProjected)
+                               .projection_changed;
+    }
+  }
+  if (muscle >= 0) {
+    const double active = unit_activation_only ? 1.0 : activations(muscle);
+    const double passive = unit_activation_only ? 0.0 : 1.0;
+    const material::FiberParams& params = materials.muscles[muscle];
+    const material::KernelResult fib =
+        material::EvaluateFiber(params, f, mesh.fiber(t), active, passive, kind);
+    state->energy += fib.energy;
+    stress += fib.stress;
+    hessian += fib.hessian;
+    state->indefinite |= fib.projection_changed;
+    if (count_indefinite && kind != HessianKind::kProjected) {
+      state->indefinite |= material::EvaluateFiber(params, f, mesh.fiber(t), active, passive,
+                                                   HessianKind::kProjected)
+                               .projection_changed;
+    }
+  }
+  state->energy *= volume;
+  if (want_forces) state->forces = material::ElementForces(stress, mesh.dm_inverse(t), volume);
+  if (kind != HessianKind::kNone)
+    state->stiffness = material::ElementStiffness(hessian, mesh.dm_inverse(t), volume);
+}
+
+[[noreturn]] void Fail(const std::string& m) { throw std::invalid_argument("Assembler: " + m); }
+
+}  // namespace
+
+bool Materials::IsValid(std::string* why) const {
+  for (size_t r = 0; r < regions.size(); ++r) {
+    std::string sub;
+    if (!regions[r].IsValid(&sub)) {
+      if (why) *why = "region " + std::to_string(r) + ": " + sub;
+      return false;
+    }
+  }
+  for (size_t m = 0; m < muscles.size(); ++m) {
+    std::string sub;
+    if (!muscles[m].IsValid(&sub)) {
+      if (why) *why = "muscle " + std::to_string(m) + ": " + sub;
+      return false;
+    }
+  }
+  return true;
+}
+
+Assembler::Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw)
+    : mesh_(mesh), materials_(std::move(materials)), jaw_(jaw) {
+  std::string why;
+  if (!materials_.IsValid(&why)) Fail("invalid materials: " + why);
+  if (!jaw_.IsValid(&why)) Fail("invalid jaw frame: " + why);
+  if (materials_.regions.empty()) materials_.regions.resize(1);
+  if (materials_.muscles.empty()) materials_.muscles.resize(mesh.num_muscles());
+  if (static_cast<int>(materials_.regions.size()) < mesh.num_materials()) {
+    Fail("mesh uses material id " + std::to_string(mesh.num_materials() - 1) + " but only " +
+         std::to_string(materials_.regions.size()) + " regions are given");
+  }
+  if (static_cast<int>(materials_.muscles.size()) < mesh.num_muscles()) {
+    Fail("mesh uses muscle id " + std::to_string(mesh.num_muscles() - 1) + " but only " +
+         std::to_string(materials_.muscles.size()) + " muscles are given");
+  }
+
+  const int num_nodes = mesh.num_nodes();
+  const int num_tets = mesh.num_tets();
+  const auto& tets = mesh.tets();
+  free_index_.assign(num_nodes, -1);
+  for (size_t k = 0; k < mesh.free_nodes().size(); ++k)
+    free_index_[mesh.free_nodes()[k]] = static_cast<int>(k);
+
+  // Greedy coloring: tets of one color share no node.
+  std::vector<std::array<uint64_t, kMaxColors / 64>> used(num_nodes);
+  for (auto& u : used) u.fill(0);
+  std::vector<int> color_of(num_tets);
+  int num_colors = 0;
+  for (int t = 0; t < num_tets; ++t) {
+    std::array<uint64_t, kMaxColors / 64> mask{};
+    for (int c = 0; c < 4; ++c)
+      for (int w = 0; w < kMaxColors / 64; ++w) mask[w] |= used[tets(t, c)][w];
+    int color = kMaxColors;  // Overflow color: processed serially.
+    for (int w = 0; w < kMaxColors / 64; ++w) {
+      if (~mask[w] != 0) {
+        color = 64 * w + __builtin_ctzll(~mask[w]);
+        break;
+      }
+    }
+    if (color < kMaxColors)
+      for (int c = 0; c < 4; ++c) used[tets(t, c)][color / 64] |= uint64_t{1} << (color % 64);
+    color_of[t] = color;
+    num_colors = std::max(num_colors, color + 1);
+  }
+  colors_.assign(num_colors, {});
+  for (int t = 0; t < num_tets; ++t) colors_[color_of[t]].push_back(t);
+  colors_.erase(std::remove_if(colors_.begin(), colors_.end(),
+                               [](const std::vector<int>& c) { return c.empty(); }),
+                colors_.end());
+
+  // Free-node adjacency → upper-triangular pattern of K_FF.
+  const int num_free = static_cast<int>(mesh.free_nodes().size());
+  std::vector<std::vector<int>> lower_neighbors(num_free);  // free indices ≤ self
+  for (int t = 0; t < num_tets; ++t)
+    for (int a = 0; a < 4; ++a)
+      for (int b = 0; b < 4; ++b) {
+        const int ka = free_index_[tets(t, a)], kb = free_index_[tets(t, b)];
+        if (ka >= 0 && kb >= 0 && kb <= ka) lower_neighbors[ka].push_back(kb);
+      }
+  const int n = 3 * num_free;
+  Eigen::VectorXi outer(n + 1);
+  outer(0) = 0;
+  for (int k = 0; k < num_free; ++k) {
+    auto& list = lower_neighbors[k];
+    std::sort(list.begin(), list.end());
+    list.erase(std::unique(list.begin(), list.end()), list.end());
+    for (int j = 0; j < 3; ++j) {
+      const int col = 3 * k + j;
+      outer(col + 1) = outer(col) + 3 * (static_cast<int>(list.size()) - 1) + (j + 1);
+    }
+  }
+  pattern_.resize(n, n);
+  pattern_.resizeNonZeros(outer(n));
+  std::copy(outer.data(), outer.data() + n + 1, pattern_.outerIndexPtr());
+  int* inner = pattern_.innerIndexPtr();
+  for (int k = 0; k < num_free; ++k) {
+    for (int j = 0; j < 3; ++j) {
+      int pos = outer(3 * k + j);
+      for (int kb : lower_neighbors[k]) {
+        const int rows = kb < k ? 3 : j + 1;
+        for (int i = 0; i < rows; ++i) inner[pos++] = 3 * kb + i;
+      }
+    }
+  }
+  std::fill(pattern_.valuePtr(), pattern_.valuePtr() + pattern_.nonZeros(), 0.0);
+  lower_neighbors.clear();
+  lower_neighbors.shrink_to_fit();
+
+  // Scatter indices.
+  scatter_.assign(static_cast<size_t>(num_tets) * kLocalPairs, -1);
+  tbb::parallel_for(tbb::blocked_range<int>(0, num_tets, 1024), [&](const tbb::blocked_range<int>& r) {
+    for (int t = r.begin(); t != r.end(); ++t) {
+      int dof[12];
+      for (int a = 0; a < 4; ++a)
+        for (int c = 0; c < 3; ++c) {
+          const int k = free_index_[tets(t, a)];
+          dof[3 * a + c] = k >= 0 ? 3 * k + c : -1;
+        }
+      int* out = &scatter_[static_cast<size_t>(t) * kLocalPairs];
+      for (int p = 0, pair = 0; p < 12; ++p)
+        for (int q = p; q < 12; ++q, ++pair) {
+          if (dof[p] < 0 || dof[q] < 0) continue;
+          const int row = std::min(dof[p], dof[q]), col = std::max(dof[p], dof[q]);
+          const int* begin = inner + outer(col);
+          const int* end = inner + outer(col + 1);
+          const int* it = std::lower_bound(begin, end, row);
+          out[pair] = static_cast<int>(it - inner);
+        }
+    }
+  });
+}
+
+template <typename Body>
+void Assembler::ForEachTetColored(const Body& body) const {
+  for (const std::vector<int>& color : colors_) {
+    tbb::parallel_for(tbb::blocked_range<size_t>(0, color.size(), 64),
+                      [&](const tbb::blocked_range<size_t>& r) {
+                        for (size_t i = r.begin(); i != r.end(); ++i) body(color[i]);
+                      });
+  }
+}
+
+void Assembler::CheckInputs(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations) const {
+  mesh::CheckPositions(mesh_, x, "Assembler: positions");
+  if (activations.size() != num_muscles()) {
+    std::ostringstream s;
+    s << "Assembler: expected " << num_muscles() << " activations, got " << activations.size();
+    throw std::invalid_argument(s.str());
+  }
+  for (Eigen::Index m = 0; m < activations.size(); ++m) {
+    if (!std::isfinite(activations(m))) {
+      throw std::invalid_argument("Assembler: activation of muscle " + std::to_string(m) +
+                                  " is not finite");
+    }
+  }
+}
+
+StiffnessMatrix Assembler::MakeStiffness() const { return pattern_; }
+
+AssemblySummary Assembler::Evaluate(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
+                                    HessianKind kind, Eigen::VectorXd* forces,
+                                    StiffnessMatrix* stiffness, bool count_indefinite) const {
+  const auto start = std::chrono::steady_clock::now();
+  CheckInputs(x, activations);
+  if (stiffness != nullptr) {
+    if (kind == HessianKind::kNone) Fail("a stiffness was requested with HessianKind::kNone");
+    if (stiffness->rows() != pattern_.rows() || stiffness->nonZeros() != pattern_.nonZeros() ||
+        !stiffness->isCompressed()) {
+      Fail("stiffness matrix does not have the assembler's pattern (use MakeStiffness)");
+    }
+    std::fill(stiffness->valuePtr(), stiffness->valuePtr() + stiffness->nonZeros(), 0.0);
+  } else {
+    kind = HessianKind::kNone;
+  }
+  if (forces != nullptr) forces->setZero(num_free_dofs());
+  const int num_tets = mesh_.num_tets();
+  std::vector<double> energy(num_tets);
+  std::vector<char> indefinite(num_tets, 0);
+  const auto& tets = mesh_.tets();
+  ForEachTetColored([&](int t) {
+    TetState s;
+    EvaluateTet(mesh_, materials_, t, x, activations, kind, forces != nullptr, count_indefinite,
+                false, &s);
+    energy[t] = s.energy;
+    indefinite[t] = s.indefinite;
+    if (forces != nullptr) {
+      for (int a = 0; a < 4; ++a) {
+        const int k = free_index_[tets(t, a)];
+        if (k >= 0) forces->segment<3>(3 * k) += s.forces.segment<3>(3 * a);
+      }
+    }
+    if (stiffness != nullptr) {
+      const int* index = &scatter_[static_cast<size_t>(t) * kLocalPairs];
+      double* values = stiffness->valuePtr();
+      for (int p = 0, pair = 0; p < 12; ++p)
+        for (int q = p; q < 12; ++q, ++pair)
+          if (index[pair] >= 0) values[index[pair]] += s.stiffness(p, q);
+    }
+  });
+  AssemblySummary summary;
+  for (int t = 0; t < num_tets; ++t) {
+    summary.energy += energy[t];
+    summary.energy_magnitude += std::abs(energy[t]);
+    summary.indefinite_tets += indefinite[t];
+  }
+  summary.seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return summary;
+}
+
+double Assembler::Energy(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations) const {
+  CheckInputs(x, activations);
+  const int num_tets = mesh_.num_tets();
+  std::vector<double> energy(num_tets);
+  tbb::parallel_for(tbb::blocked_range<int>(0, num_tets, 256), [&](const tbb::blocked_range<int>& r) {
+    for (int t = r.begin(); t != r.end(); ++t) {
+      TetState s;
+      EvaluateTet(mesh_, materials_, t, x, activations, HessianKind::kNone, false, false, false, &s);
+      energy[t] = s.energy;
+    }
+  });
+  double sum = 0.0;
+  for (double e : energy) sum += e;
+  return sum;
+}
+
+mesh::NodeMatrix Assembler::NodalForces(const mesh::NodeMatrix& x,
+                                        const Eigen::VectorXd& activations) const {
+  CheckInputs(x, activations);
+  mesh::NodeMatrix out = mesh::NodeMatrix::Zero(mesh_.num_nodes(), 3);
+  ForEachTetColored([&](int t) {
+    TetState s;
+    EvaluateTet(mesh_, materials_, t, x, activations, HessianKind::kNone, true, false, false, &s);
+    for (int a = 0; a < 4; ++a) out.row(mesh_.tets()(t, a)) += s.forces.segment<3>(3 * a).transpose();
+  });
+  return out;
+}
+
+Eigen::MatrixXd Assembler::UnitActivationForces(const mesh::NodeMatrix& x) const {
+  CheckInputs(x, Eigen::VectorXd::Zero(num_muscles()));
+  Eigen::MatrixXd g = Eigen::MatrixXd::Zero(num_free_dofs(), num_muscles());
+  const Eigen::VectorXd unused;
+  ForEachTetColored([&](int t) {
+    const int muscle = mesh_.muscle_id(t);
+    if (muscle < 0) return;
+    TetState s;
+    EvaluateTet(mesh_, materials_, t, x, unused, HessianKind::kNone, true, false, true, &s);
+    for (int a = 0; a < 4; ++a) {
+      const int k = free_index_[mesh_.tets()(t, a)];
+      if (k >= 0) g.block<3, 1>(3 * k, muscle) += s.forces.segment<3>(3 * a);
+    }
+  });
+  return g;
+}
+
+void Assembler::ApplyJaw(const Eigen::Vector3d& theta, mesh::NodeMatrix* x) const {
+  if (!theta.allFinite()) throw std::invalid_argument("Assembler: jaw parameters are not finite");
+  if (x->rows() != mesh_.num_nodes()) Fail("ApplyJaw: positions have the wrong number of rows");
+  for (int n : mesh_.jaw_nodes())
+    x->row(n) = JawPosition(jaw_, theta, mesh_.rest_positions().row(n).transpose()).transpose();
+}
+
+Eigen::MatrixXd Assembler::JawMotion(const Eigen::Vector3d& theta) const {
+  Eigen::MatrixXd out = Eigen::MatrixXd::Zero(3 * mesh_.num_nodes(), 3);
+  for (int n : mesh_.jaw_nodes())
+    out.block<3, 3>(3 * n, 0) = JawJacobian(jaw_, theta, mesh_.rest_positions().row(n).transpose());
+  return out;
+}
+
+Eigen::MatrixXd Assembler::JawForceSensitivity(const mesh::NodeMatrix& x,
+                                               const Eigen::VectorXd& activations,
+                                               const Eigen::Vector3d& theta,
+                                               HessianKind kind) const {
+  CheckInputs(x, activations);
+  if (kind == HessianKind::kNone) Fail("JawForceSensitivity needs kExact or kProjected");
+  Eigen::MatrixXd out = Eigen::MatrixXd::Zero(num_free_dofs(), 3);
+  const auto& tets = mesh_.tets();
+  ForEachTetColored([&](int t) {
+    bool has_jaw = false, has_free = false;
+    for (int a = 0; a < 4; ++a) {
+      has_jaw |= mesh_.role(tets(t, a)) == mesh::NodeRole::kJaw;
+      has_free |= free_index_[tets(t, a)] >= 0;
+    }
+    if (!has_jaw || !has_free) return;
+    TetState s;
+    EvaluateTet(mesh_, materials_, t, x, activations, kind, false, false, false, &s);
+    Eigen::Matrix<double, 12, 3> motion = Eigen::Matrix<double, 12, 3>::Zero();
+    for (int a = 0; a < 4; ++a)
+      if (mesh_.role(tets(t, a)) == mesh::NodeRole::kJaw)
+        motion.block<3, 3>(3 * a, 0) =
+            JawJacobian(jaw_, theta, mesh_.rest_positions().row(tets(t, a)).transpose());
+    const Eigen::Matrix<double, 12, 3> df = -s.stiffness * motion;
+    for (int a = 0; a < 4; ++a) {
+      const int k = free_index_[tets(t, a)];
+      if (k >= 0) out.block<3, 3>(3 * k, 0) += df.block<3, 3>(3 * a, 0);
+    }
+  });
+  return out;
+}
+
+}  // namespace physeme::fem

@@ -1,0 +1,287 @@
+#include "physeme/solve/newton.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+namespace physeme::solve {
+namespace {
+
+using material::HessianKind;
+using Clock = std::chrono::steady_clock;
+
+double SecondsSince(Clock::time_point start) {
+  return std::chrono::duration<double>(Clock::now() - start).count();
+}
+
+void AddToFree(const mesh::TetMesh& mesh, const Eigen::VectorXd& step, double alpha,
+               mesh::NodeMatrix* x) {
+  const auto& free = mesh.free_nodes();
+  for (size_t k = 0; k < free.size(); ++k)
+    x->row(free[k]) += alpha * step.segment<3>(3 * k).transpose();
+}
+
+}  // namespace
+
+const char* NewtonStatusName(NewtonStatus status) {
+  switch (status) {
+    case NewtonStatus::kConverged: return "converged";
+    case NewtonStatus::kMaxIterations: return "max_iterations";
+    case NewtonStatus::kLineSearchFailed: return "line_search_failed";
+    case NewtonStatus::kNonFinite: return "non_finite";
+    case NewtonStatus::kSingularStiffness: return "singular_stiffness";
+  }
+  return "unknown";
+}
+
+bool NewtonOptions::IsValid(std::string* why) const {
+  auto fail = [&](const char* m) {
+    if (why) *why = m;
+    return false;
+  };
+  if (!(absolute_tolerance >= 0.0)) return fail("absolute_tolerance must be ≥ 0");
+  if (!(relative_tolerance >= 0.0 && relative_tolerance < 1.0))
+    return fail("relative_tolerance must be in [0, 1)");
+  if (absolute_tolerance == 0.0 && relative_tolerance == 0.0)
+    return fail("absolute_tolerance and relative_tolerance cannot both be 0");
+  if (max_iterations < 0) return fail("max_iterations must be ≥ 0");
+  if (!(armijo_constant > 0.0 && armijo_constant < 1.0)) return fail("armijo_constant must be in (0, 1)");
+  if (!(backtrack_factor > 0.0 && backtrack_factor < 1.0))
+    return fail("backtrack_factor must be in (0, 1)");
+  if (max_backtracks < 0) return fail("max_backtracks must be ≥ 0");
+  if (!(pcg_relative_tolerance > 0.0 && pcg_relative_tolerance < 1.0))
+    return fail("pcg_relative_tolerance must be in (0, 1)");
+  if (pcg_max_iterations < 1) return fail("pcg_max_iterations must be ≥ 1");
+  return true;
+}
+
+QuasistaticSolver::QuasistaticSolver(const fem::Assembler& assembler, NewtonOptions options)
+    : assembler_(assembler), stiffness_(assembler.MakeStiffness()) {
+  set_options(options);
+}
+
+void QuasistaticSolver::set_options(const NewtonOptions& options) {
+  std::string why;
+  if (!options.IsValid(&why)) throw std::invalid_argument("NewtonOptions: " + why);
+  options_ = options;
+}
+
+bool QuasistaticSolver::FactorStiffness(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
+                                        HessianKind kind, bool allow_projected_fallback,
+                                        NewtonSummary* summary) {
+  bool ok = cholesky_.Factorize(stiffness_);
+  summary->factorizations += 1;
+  summary->factor_seconds += cholesky_.factorize_seconds();
+  if (!ok && kind == HessianKind::kExact && allow_projected_fallback) {
+    const fem::AssemblySummary a =
+        assembler_.Evaluate(x, activations, HessianKind::kProjected, nullptr, &stiffness_);
+    summary->assembly_seconds += a.seconds;
+    ok = cholesky_.Factorize(stiffness_);
+    summary->factorizations += 1;
+    summary->factor_seconds += cholesky_.factorize_seconds();
+    summary->projected_fallbacks += 1;
+  }
+  have_factor_ = ok;
+  return ok;
+}
+
+int QuasistaticSolver::Pcg(const Eigen::VectorXd& rhs, double tolerance,
+                           Eigen::VectorXd* solution) const {
+  const auto k = stiffness_.selfadjointView<Eigen::Upper>();
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(rhs.size());
+  Eigen::VectorXd r = rhs;
+  Eigen::VectorXd z = cholesky_.Solve(r);
+  Eigen::VectorXd p = z;
+  double rz = r.dot(z);
+  Eigen::VectorXd q(rhs.size());
+  for (int it = 1; it <= options_.pcg_max_iterations; ++it) {
+    q.noalias() = k * p;
+    const double pq = p.dot(q);
+    if (!(pq > 0.0)) return -it;  // Not SPD along p.
+    const double alpha = rz / pq;
+    x.noalias() += alpha * p;
+    r.noalias() -= alpha * q;
+    if (r.norm() <= tolerance) {
+      *solution = std::move(x);
+      return it;
+    }
+    z = cholesky_.Solve(r);
+    const double rz_next = r.dot(z);
+    p = z + (rz_next / rz) * p;
+    rz = rz_next;
+  }
+  return -options_.pcg_max_iterations;
+}
+
+NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
+                                       const Eigen::Vector3d& theta, mesh::NodeMatrix* x) {
+  const auto start = Clock::now();
+  if (x == nullptr) throw std::invalid_argument("QuasistaticSolver::Solve: x is null");
+  assembler_.CheckInputs(*x, activations);
+  assembler_.ApplyJaw(theta, x);
+  const bool projected_by_default = options_.projected_hessian;
+  bool use_exact = !projected_by_default ||
+                   (options_.exact_hessian_near_solution && last_solve_ended_exact_);
+  bool last_step_exact = false;
+  const mesh::TetMesh& mesh = assembler_.mesh();
+
+  NewtonSummary s;
+  Eigen::VectorXd f;
+  fem::AssemblySummary current = assembler_.Evaluate(*x, activations, HessianKind::kNone, &f, nullptr);
+  double residual = f.norm();
+  s.initial_residual = residual;
+  if (!std::isfinite(current.energy) || !std::isfinite(residual)) {
+    s.status = NewtonStatus::kNonFinite;
+    s.message = "energy or forces are not finite at the start";
+    s.seconds = SecondsSince(start);
+    return s;
+  }
+  const double tolerance =
+      std::max(options_.absolute_tolerance, options_.relative_tolerance * s.initial_residual);
+  mesh::NodeMatrix trial;
+  Eigen::VectorXd trial_f, step;
+  while (true) {
+    if (residual <= tolerance) {
+      s.status = NewtonStatus::kConverged;
+      break;
+    }
+    if (s.iterations >= options_.max_iterations) {
+      s.status = NewtonStatus::kMaxIterations;
+      break;
+    }
+    // Newton direction K p = f for the Hessian `kind`; false when K is
+    // singular or p is not a descent direction.
+    auto direction = [&](HessianKind kind) {
+      s.assembly_seconds += assembler_.Evaluate(*x, activations, kind, nullptr, &stiffness_).seconds;
+      bool solved = false;
+      if (options_.linear_solver == LinearSolverType::kPcgWithPreviousFactor && have_factor_) {
+        const auto t = Clock::now();
+        const int it = Pcg(f, options_.pcg_relative_tolerance * residual, &step);
+        s.linear_solve_seconds += SecondsSince(t);
+        s.pcg_iterations += std::abs(it);
+        solved = it > 0;
+      }
+      if (!solved) {
+        if (!FactorStiffness(*x, activations, kind, true, &s)) return false;
+        const auto t = Clock::now();
+        step = cholesky_.Solve(f);
+        s.linear_solve_seconds += SecondsSince(t);
+      }
+      return f.dot(step) > 0.0 && step.allFinite();  // f·p = −∇E·p
+    };
+    const int fallbacks_before = s.projected_fallbacks;
+    bool ok = direction(use_exact ? HessianKind::kExact : HessianKind::kProjected);
+    if (!ok && use_exact) {
+      s.projected_fallbacks += 1;
+      ok = direction(HessianKind::kProjected);
+    }
+    if (!ok) {
+      s.status = have_factor_ ? NewtonStatus::kLineSearchFailed : NewtonStatus::kSingularStiffness;
+      s.message = have_factor_
+                      ? "Newton direction is not a descent direction"
+                      : "stiffness is singular even after PSD projection (a free part is unconstrained?)";
+      break;
+    }
+    const bool exact_step = use_exact && s.projected_fallbacks == fallbacks_before;
+    const double slope = f.dot(step);
+    double alpha = 1.0;
+    bool accepted = false;
+    fem::AssemblySummary trial_summary;
+    double trial_residual = 0.0;
+    for (int b = 0; b <= options_.max_backtracks; ++b) {
+      trial = *x;
+      AddToFree(mesh, step, alpha, &trial);
+      trial_summary = assembler_.Evaluate(trial, activations, HessianKind::kNone, &trial_f, nullptr);
+      trial_residual = trial_f.norm();
+      if (std::isfinite(trial_summary.energy) && std::isfinite(trial_residual)) {
+        const double noise =
+            1e-12 * std::max(current.energy_magnitude, trial_summary.energy_magnitude);
+        const bool armijo =
+            trial_summary.energy <= current.energy - options_.armijo_constant * alpha * slope;
+        const bool flat = std::abs(trial_summary.energy - current.energy) <= noise &&
+                          trial_residual < residual;
+        if (armijo || flat) {
+          accepted = true;
+          break;
+        }
+      }
+      alpha *= options_.backtrack_factor;
+      s.backtracks += 1;
+    }
+    if (!accepted) {
+      s.status = NewtonStatus::kLineSearchFailed;
+      s.message = "no step along the Newton direction decreases the energy";
+      break;
+    }
+    s.exact_iterations += exact_step ? 1 : 0;
+    last_step_exact = exact_step;
+    // Exact Hessian after full steps (see NewtonOptions), projected otherwise.
+    const bool fell_back = use_exact && !exact_step;
+    use_exact = !projected_by_default ||
+                (options_.exact_hessian_near_solution && alpha == 1.0 && !fell_back);
+    std::swap(*x, trial);
+    std::swap(f, trial_f);
+    current = trial_summary;
+    residual = trial_residual;
+    s.iterations += 1;
+  }
+  if (s.iterations > 0) {
+    last_solve_ended_exact_ = s.status == NewtonStatus::kConverged && last_step_exact;
+  }
+  s.final_residual = residual;
+  s.energy = current.energy;
+  s.seconds = SecondsSince(start);
+  if (s.message.empty()) {
+    std::ostringstream m;
+    m << NewtonStatusName(s.status) << " after " << s.iterations << " iterations, |f| "
+      << s.initial_residual << " -> " << s.final_residual << " N";
+    s.message = m.str();
+  }
+  return s;
+}
+
+Sensitivities QuasistaticSolver::ComputeSensitivities(const mesh::NodeMatrix& x,
+                                                      const Eigen::VectorXd& activations,
+                                                      const Eigen::Vector3d& theta) {
+  const auto start = Clock::now();
+  assembler_.CheckInputs(x, activations);
+  if (!theta.allFinite()) throw std::invalid_argument("ComputeSensitivities: θ is not finite");
+  Sensitivities out;
+  out.indefinite_tets =
+      assembler_.Evaluate(x, activations, HessianKind::kExact, nullptr, &stiffness_, true)
+          .indefinite_tets;
+  HessianKind kind = HessianKind::kExact;
+  bool ok = cholesky_.Factorize(stiffness_);
+  if (!ok) {
+    out.approximate = true;
+    kind = HessianKind::kProjected;
+    assembler_.Evaluate(x, activations, kind, nullptr, &stiffness_);
+    ok = cholesky_.Factorize(stiffness_);
+  }
+  have_factor_ = ok;
+  out.ok = ok;
+  if (!ok) {
+    out.seconds = SecondsSince(start);
+    return out;
+  }
+  const int m = assembler_.num_muscles();
+  const int n = assembler_.num_free_dofs();
+  Eigen::MatrixXd rhs(n, m + 3);
+  rhs.leftCols(m) = assembler_.UnitActivationForces(x);
+  rhs.rightCols(3) = assembler_.JawForceSensitivity(x, activations, theta, kind);
+  const Eigen::MatrixXd solution = cholesky_.Solve(rhs);  // One blocked solve.
+  const mesh::TetMesh& mesh = assembler_.mesh();
+  out.dx_da = Eigen::MatrixXd::Zero(3 * mesh.num_nodes(), m);
+  out.dx_dtheta = assembler_.JawMotion(theta);
+  const auto& free = mesh.free_nodes();
+  for (size_t k = 0; k < free.size(); ++k) {
+    out.dx_da.middleRows<3>(3 * free[k]) = solution.block(3 * k, 0, 3, m);
+    out.dx_dtheta.middleRows<3>(3 * free[k]) = solution.block(3 * k, m, 3, 3);
+  }
+  out.seconds = SecondsSince(start);
+  return out;
+}
+
+}  // namespace physeme::solve

@@ -1,0 +1,255 @@
+#include "physeme/solve/newton.h"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/LU>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+#include "physeme/material/element.h"
+#include "physeme/mesh/generators.h"
+
+namespace physeme::solve {
+namespace {
+
+using mesh::NodeMatrix;
+
+bool OnBoundary(const Eigen::Vector3d& p, const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
+  for (int c = 0; c < 3; ++c)
+    if (std::abs(p(c) - lo(c)) < 1e-9 || std::abs(p(c) - hi(c)) < 1e-9) return true;
+  return false;
+}
+
+double MinJ(const mesh::TetMesh& mesh, const NodeMatrix& x) {
+  double j = std::numeric_limits<double>::infinity();
+  for (int t = 0; t < mesh.num_tets(); ++t) {
+    material::TetNodes nodes;
+    for (int c = 0; c < 4; ++c) nodes.row(c) = x.row(mesh.tets()(t, c));
+    j = std::min(j, material::DeformationGradient(nodes, mesh.dm_inverse(t)).determinant());
+  }
+  return j;
+}
+
+NewtonOptions Tight() {
+  NewtonOptions o;
+  o.absolute_tolerance = 1e-11;
+  o.relative_tolerance = 1e-12;
+  return o;
+}
+
+TEST(NewtonTest, PatchTestReproducesAnAffineField) {
+  mesh::BlockOptions b;
+  b.nx = 4;
+  b.ny = 3;
+  b.nz = 3;
+  b.size = Eigen::Vector3d(0.04, 0.03, 0.03);
+  mesh::TetMeshInput in = mesh::MakeBlock(b);
+  in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [&](const Eigen::Vector3d& p) {
+    return OnBoundary(p, Eigen::Vector3d::Zero(), b.size);
+  });
+  const mesh::TetMesh mesh = mesh::TetMesh::Create(in);
+  ASSERT_GT(mesh.free_nodes().size(), 0u);
+  const fem::Assembler assembler(mesh, fem::Materials{});
+  Eigen::Matrix3d a;
+  a << 1.1, 0.05, 0.0, 0.02, 0.95, 0.03, 0.0, -0.04, 1.02;
+  const Eigen::RowVector3d c(0.001, -0.002, 0.003);
+  const NodeMatrix affine = (mesh.rest_positions() * a.transpose()).rowwise() + c;
+  NodeMatrix x = mesh.rest_positions();
+  for (int n : mesh.fixed_nodes()) x.row(n) = affine.row(n);
+  QuasistaticSolver solver(assembler, Tight());
+  const NewtonSummary s = solver.Solve(Eigen::VectorXd(), Eigen::Vector3d::Zero(), &x);
+  EXPECT_EQ(s.status, NewtonStatus::kConverged) << s.message;
+  EXPECT_LT((x - affine).cwiseAbs().maxCoeff(), 1e-12);  // metres, on a 1 cm grid
+}
+
+// Uniaxial stretch λ along x with the lateral faces free. The lateral stretch μ
+// comes from a 1D root-find of P22(diag(λ, μ, μ)) = 0 on the same energy; the
+// end faces are placed at (λX, μY, μZ) and the FEM must (a) keep the whole
+// block uniform with traction-free sides, (b) carry the end force P11·A0.
+// With a large bulk modulus P11 approaches the closed-form incompressible
+// Mooney–Rivlin nominal stress 2(λ − λ⁻²)(μ10 + μ01/λ).
+TEST(NewtonTest, UniaxialStretchMatchesTheScalarRootFindAndClosedForm) {
+  for (double kappa_ratio : {10.0, 1e4}) {
+    material::MooneyRivlinParams mr;
+    mr.kappa = kappa_ratio * mr.mu10;
+    const double lambda = 1.25;
+    auto p22 = [&](double mu) {
+      return material::EvaluateMooneyRivlin(mr, Eigen::Vector3d(lambda, mu, mu).asDiagonal(),
+                                            material::HessianKind::kNone)
+          .stress(1, 1);
+    };
+    double lo = 0.5, hi = 1.0;  // p22(lo) < 0 < p22(hi)
+    ASSERT_LT(p22(lo), 0.0);
+    ASSERT_GT(p22(hi), 0.0);
+    for (int i = 0; i < 200; ++i) {
+      const double mid = 0.5 * (lo + hi);
+      (p22(mid) < 0.0 ? lo : hi) = mid;
+    }
+    const double mu = 0.5 * (lo + hi);
+    const double p11 = material::EvaluateMooneyRivlin(mr, Eigen::Vector3d(lambda, mu, mu).asDiagonal(),
+                                                      material::HessianKind::kNone)
+                           .stress(0, 0);
+    if (kappa_ratio > 1e3) {
+      const double closed = 2.0 * (lambda - 1.0 / (lambda * lambda)) * (mr.mu10 + mr.mu01 / lambda);
+      EXPECT_NEAR(p11, closed, 1e-3 * closed);
+      EXPECT_NEAR(mu, 1.0 / std::sqrt(lambda), 1e-3);
+    }
+
+    mesh::BlockOptions b;
+    b.nx = 4;
+    b.ny = 2;
+    b.nz = 2;
+    b.size = Eigen::Vector3d(0.04, 0.02, 0.02);
+    b.origin = Eigen::Vector3d(0.0, -0.01, -0.01);
+    mesh::TetMeshInput in = mesh::MakeBlock(b);
+    in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) {
+      return p.x() < 1e-9 || p.x() > 0.04 - 1e-9;
+    });
+    const mesh::TetMesh mesh = mesh::TetMesh::Create(in);
+    fem::Materials materials;
+    materials.regions = {mr};
+    const fem::Assembler assembler(mesh, materials);
+    const NodeMatrix uniform = mesh.rest_positions() * Eigen::Vector3d(lambda, mu, mu).asDiagonal();
+    NodeMatrix x = mesh.rest_positions();
+    for (int n : mesh.fixed_nodes()) x.row(n) = uniform.row(n);
+    QuasistaticSolver solver(assembler, Tight());
+    const NewtonSummary s = solver.Solve(Eigen::VectorXd(), Eigen::Vector3d::Zero(), &x);
+    ASSERT_EQ(s.status, NewtonStatus::kConverged) << s.message;
+    EXPECT_LT((x - uniform).cwiseAbs().maxCoeff(), 1e-10);
+    const NodeMatrix forces = assembler.NodalForces(x, Eigen::VectorXd());
+    Eigen::RowVector3d end_force = Eigen::RowVector3d::Zero();
+    for (int n : mesh.fixed_nodes())
+      if (mesh.rest_positions()(n, 0) > 0.02) end_force += forces.row(n);
+    const double area = 0.02 * 0.02;
+    EXPECT_NEAR(-end_force.x(), p11 * area, 1e-8 * p11 * area);
+    EXPECT_LT(end_force.tail<2>().norm(), 1e-8 * p11 * area);
+  }
+}
+
+TEST(NewtonTest, RecoversFromInvertedElements) {
+  mesh::BlockOptions b;
+  b.nx = 5;
+  b.ny = 3;
+  b.nz = 3;
+  b.size = Eigen::Vector3d(0.05, 0.03, 0.03);
+  mesh::TetMeshInput in = mesh::MakeBlock(b);
+  in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) {
+    return p.x() < 1e-9 || p.x() > 0.05 - 1e-9;
+  });
+  const mesh::TetMesh mesh = mesh::TetMesh::Create(in);
+  const fem::Assembler assembler(mesh, fem::Materials{});
+  NodeMatrix x = mesh.rest_positions();
+  // Push two interior nodes through their neighbours.
+  const int i1 = 2 + 6 * (1 + 4 * 1), i2 = 3 + 6 * (2 + 4 * 2);
+  x(i1, 0) += 0.018;
+  x(i1, 1) += 0.012;
+  x(i2, 2) -= 0.016;
+  ASSERT_LT(MinJ(mesh, x), 0.0);
+  QuasistaticSolver solver(assembler, Tight());
+  const NewtonSummary s = solver.Solve(Eigen::VectorXd(), Eigen::Vector3d::Zero(), &x);
+  EXPECT_EQ(s.status, NewtonStatus::kConverged) << s.message;
+  EXPECT_GT(MinJ(mesh, x), 0.0);
+  EXPECT_LT((x - mesh.rest_positions()).cwiseAbs().maxCoeff(), 1e-9);
+}
+
+class MuscleBundleTest : public ::testing::Test {
+ protected:
+  MuscleBundleTest() : mesh_(Make()), assembler_(mesh_, fem::Materials{}) {}
+  static mesh::TetMesh Make() {
+    mesh::BlockOptions b;
+    b.nx = 6;
+    b.ny = 2;
+    b.nz = 2;
+    b.size = Eigen::Vector3d(0.06, 0.02, 0.02);
+    b.muscle_id = 0;
+    b.fiber = Eigen::Vector3d::UnitX();
+    mesh::TetMeshInput in = mesh::MakeBlock(b);
+    in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) { return p.x() < 1e-9; });
+    return mesh::TetMesh::Create(in);
+  }
+  // Mean x displacement of the free end.
+  double EndDisplacement(const NodeMatrix& x) const {
+    double sum = 0.0;
+    int count = 0;
+    for (int n = 0; n < mesh_.num_nodes(); ++n)
+      if (mesh_.rest_positions()(n, 0) > 0.06 - 1e-9) {
+        sum += x(n, 0) - mesh_.rest_positions()(n, 0);
+        ++count;
+      }
+    return sum / count;
+  }
+  mesh::TetMesh mesh_;
+  fem::Assembler assembler_;
+};
+
+TEST_F(MuscleBundleTest, ShortensMonotonicallyWithActivation) {
+  QuasistaticSolver solver(assembler_);
+  double previous = 0.0;
+  for (double a : {0.25, 0.5, 1.0}) {
+    NodeMatrix x = mesh_.rest_positions();
+    const NewtonSummary s = solver.Solve(Eigen::VectorXd::Constant(1, a), Eigen::Vector3d::Zero(), &x);
+    ASSERT_EQ(s.status, NewtonStatus::kConverged) << "a = " << a << ": " << s.message;
+    const double d = EndDisplacement(x);
+    EXPECT_LT(d, previous) << "a = " << a;
+    EXPECT_GT(MinJ(mesh_, x), 0.0);
+    previous = d;
+  }
+  // At zero activation the rest state is the equilibrium.
+  NodeMatrix x = mesh_.rest_positions();
+  const NewtonSummary s = solver.Solve(Eigen::VectorXd::Zero(1), Eigen::Vector3d::Zero(), &x);
+  EXPECT_EQ(s.iterations, 0);
+  EXPECT_EQ(s.status, NewtonStatus::kConverged);
+}
+
+TEST_F(MuscleBundleTest, PcgWithPreviousFactorAndExactHessianAgreeWithCholesky) {
+  NewtonOptions chol = Tight();
+  QuasistaticSolver reference(assembler_, chol);
+  NodeMatrix x0 = mesh_.rest_positions();
+  ASSERT_EQ(reference.Solve(Eigen::VectorXd::Constant(1, 0.2), Eigen::Vector3d::Zero(), &x0).status,
+            NewtonStatus::kConverged);
+  NodeMatrix x_ref = x0;
+  const NewtonSummary sr = reference.Solve(Eigen::VectorXd::Constant(1, 0.22), Eigen::Vector3d::Zero(), &x_ref);
+  ASSERT_EQ(sr.status, NewtonStatus::kConverged);
+
+  NewtonOptions pcg = Tight();
+  pcg.linear_solver = LinearSolverType::kPcgWithPreviousFactor;
+  QuasistaticSolver warm(assembler_, pcg);
+  NodeMatrix x_prev = mesh_.rest_positions();
+  ASSERT_EQ(warm.Solve(Eigen::VectorXd::Constant(1, 0.2), Eigen::Vector3d::Zero(), &x_prev).status,
+            NewtonStatus::kConverged);
+  NodeMatrix x_pcg = x_prev;
+  const NewtonSummary sp = warm.Solve(Eigen::VectorXd::Constant(1, 0.22), Eigen::Vector3d::Zero(), &x_pcg);
+  ASSERT_EQ(sp.status, NewtonStatus::kConverged) << sp.message;
+  EXPECT_GT(sp.pcg_iterations, 0);
+  EXPECT_LT(sp.factorizations, sr.factorizations);
+  EXPECT_LT((x_pcg - x_ref).cwiseAbs().maxCoeff(), 1e-10);
+
+  NewtonOptions exact = Tight();
+  exact.projected_hessian = false;
+  QuasistaticSolver ex(assembler_, exact);
+  NodeMatrix x_ex = x0;
+  const NewtonSummary se = ex.Solve(Eigen::VectorXd::Constant(1, 0.22), Eigen::Vector3d::Zero(), &x_ex);
+  ASSERT_EQ(se.status, NewtonStatus::kConverged) << se.message;
+  EXPECT_LT((x_ex - x_ref).cwiseAbs().maxCoeff(), 1e-10);
+}
+
+TEST_F(MuscleBundleTest, BadInputThrowsAndNeverReturnsNan) {
+  QuasistaticSolver solver(assembler_);
+  NodeMatrix x = mesh_.rest_positions();
+  x(7, 2) = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_THROW(solver.Solve(Eigen::VectorXd::Zero(1), Eigen::Vector3d::Zero(), &x), std::invalid_argument);
+  x = mesh_.rest_positions();
+  EXPECT_THROW(solver.Solve(Eigen::VectorXd::Zero(2), Eigen::Vector3d::Zero(), &x), std::invalid_argument);
+  EXPECT_THROW(solver.Solve(Eigen::VectorXd::Constant(1, std::nan("")), Eigen::Vector3d::Zero(), &x),
+               std::invalid_argument);
+  EXPECT_TRUE(x.allFinite());
+  NewtonOptions bad;
+  bad.backtrack_factor = 1.5;
+  std::string why;
+  EXPECT_FALSE(bad.IsValid(&why));
+  EXPECT_THROW(QuasistaticSolver(assembler_, bad), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace physeme::solve
