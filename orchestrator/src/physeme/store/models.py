@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from sqlalchemy import (
     JSON,
+    Boolean,
     CheckConstraint,
     Column,
     Enum,
@@ -34,11 +35,15 @@ from sqlalchemy import (
     Table,
     Text,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 from physeme.jobs.states import FrameStatus, JobState, ShardState, utc_now
 from physeme.store.types import ACTIVATIONS_DTYPE, POSE_DTYPE, UTCDateTime, decode_array
+
+#: dtype of every array column of :class:`PhysemeRecord`: float32, little-endian.
+PHYSEME_DTYPE = ACTIVATIONS_DTYPE
 
 #: Constraint names that Alembic can find again (and that PostgreSQL and SQLite agree on).
 NAMING_CONVENTION = {
@@ -308,3 +313,135 @@ class ApiToken(Base):
     def is_active(self) -> bool:
         """True until the token is revoked."""
         return self.revoked_at is None
+
+
+class PhysemeSetState(enum.StrEnum):
+    """Where a physeme set is in its life.
+
+    ``building`` (records being written) → ``validated`` or ``failed``; ``validated`` ↔
+    ``current`` (exactly one set is current once any set was switched in; the one it
+    replaces goes back to ``validated`` and can be switched in again); ``validated`` →
+    ``retired`` (outside the kept window: its records are deleted, its row and report
+    stay). A ``failed`` set outside the window keeps its state and report but loses its
+    records.
+    """
+
+    BUILDING = "building"
+    VALIDATED = "validated"
+    CURRENT = "current"
+    FAILED = "failed"
+    RETIRED = "retired"
+
+
+class PhysemeSet(Base):
+    """One version of the physeme store: every physeme cut from one rebuild's inputs.
+
+    Which set is current is recorded twice, on purpose: the one-row
+    :class:`PhysemeCurrent` pointer is what readers join against (one row, flipped by
+    one statement), and ``state = 'current'`` is bookkeeping written in the same
+    transaction, guarded by a partial unique index so that two sets can never both be
+    marked current.
+    """
+
+    __tablename__ = "physeme_sets"
+    __table_args__ = (
+        Index(
+            "uq_physeme_sets_one_current",
+            "state",
+            unique=True,
+            sqlite_where=text("state = 'current'"),
+            postgresql_where=text("state = 'current'"),
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    version: Mapped[int] = mapped_column(
+        Integer, unique=True, comment="1, 2, 3, ... in the order the sets were built"
+    )
+    state: Mapped[PhysemeSetState] = mapped_column(
+        _state_enum(PhysemeSetState, "physeme_set_state"), default=PhysemeSetState.BUILDING
+    )
+    input_hash: Mapped[str] = mapped_column(
+        String(SHA256_HEX),
+        index=True,
+        comment="SHA-256 (hex) over the rebuild's inputs and options; equal hash, equal set",
+    )
+    source: Mapped[str] = mapped_column(
+        String(1024), comment="Where the inputs came from, e.g. 'store' or a folder"
+    )
+    source_job_ids: Mapped[list[int]] = mapped_column(
+        JSON, default=list, comment="Completed jobs whose frame results were read"
+    )
+    options: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    record_count: Mapped[int] = mapped_column(Integer, default=0)
+    take_count: Mapped[int] = mapped_column(Integer, default=0)
+    phone_count: Mapped[int] = mapped_column(Integer, default=0, comment="Distinct labels")
+    report: Mapped[dict[str, Any] | None] = mapped_column(
+        JSON, comment="Validation report (coverage, NaNs, residual bounds)"
+    )
+    created_at: Mapped[datetime] = mapped_column(default=utc_now)
+    validated_at: Mapped[datetime | None]
+    switched_at: Mapped[datetime | None] = mapped_column(comment="Last time it became current")
+    retired_at: Mapped[datetime | None]
+
+
+class PhysemeRecord(Base):
+    """One physeme of a set (see :class:`physeme.physemes.Physeme` for the fields).
+
+    Arrays are raw float32 little-endian bytes, row-major, ``sample_count`` rows.
+    """
+
+    __tablename__ = "physeme_records"
+    __table_args__ = (
+        UniqueConstraint("set_id", "position"),
+        Index("ix_physeme_records_set_id_label", "set_id", "label"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    set_id: Mapped[int] = mapped_column(ForeignKey("physeme_sets.id", ondelete="CASCADE"))
+    position: Mapped[int] = mapped_column(Integer, comment="Order within the set")
+    label: Mapped[str] = mapped_column(String(8), comment="Festival phone code of the body")
+    left_label: Mapped[str | None] = mapped_column(String(8), comment="Previous phone")
+    right_label: Mapped[str | None] = mapped_column(String(8), comment="Next phone")
+    take: Mapped[str] = mapped_column(String(400), comment="Name of the take it was cut from")
+    take_id: Mapped[int | None] = mapped_column(ForeignKey("takes.id", ondelete="SET NULL"))
+    rate_hz: Mapped[float] = mapped_column(Float, comment="Samples per second")
+    start_frame: Mapped[int] = mapped_column(Integer, comment="Take frame of sample 0")
+    sample_count: Mapped[int] = mapped_column(Integer)
+    muscle_count: Mapped[int] = mapped_column(Integer)
+    t0_s: Mapped[float] = mapped_column(Float, comment="Body start, seconds in the take")
+    t1_s: Mapped[float] = mapped_column(Float, comment="Body end, seconds in the take")
+    lead_in_s: Mapped[float] = mapped_column(Float)
+    lead_out_s: Mapped[float] = mapped_column(Float)
+    activations: Mapped[bytes] = mapped_column(
+        LargeBinary, comment="float32 LE, (sample_count, muscle_count)"
+    )
+    jaw: Mapped[bytes] = mapped_column(LargeBinary, comment="float32 LE, (sample_count, 3)")
+    head_linear_velocity: Mapped[bytes] = mapped_column(
+        LargeBinary, comment="float32 LE, (sample_count, 3), m/s, head frame"
+    )
+    head_angular_velocity: Mapped[bytes] = mapped_column(
+        LargeBinary, comment="float32 LE, (sample_count, 3), rad/s, head frame"
+    )
+    has_head_motion: Mapped[bool] = mapped_column(Boolean)
+    quality: Mapped[float] = mapped_column(Float, comment="In [0, 1], 1 = perfect fit")
+    residual_rms_mm: Mapped[float | None] = mapped_column(Float)
+    residual_max_mm: Mapped[float | None] = mapped_column(Float)
+    failed_fraction: Mapped[float] = mapped_column(Float)
+
+    def array(self, name: str) -> npt.NDArray[np.float32]:
+        """One of the array columns decoded: (sample_count, muscle_count) or (sample_count, 3)."""
+        width = self.muscle_count if name == "activations" else 3
+        data: bytes = getattr(self, name)
+        return decode_array(data, PHYSEME_DTYPE, (self.sample_count, width))
+
+
+class PhysemeCurrent(Base):
+    """The one-row pointer to the current physeme set (absent until the first switch)."""
+
+    __tablename__ = "physeme_current"
+    __table_args__ = (CheckConstraint("id = 1", name="single_row"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=False)
+    set_id: Mapped[int] = mapped_column(ForeignKey("physeme_sets.id", ondelete="RESTRICT"))
+    switched_at: Mapped[datetime] = mapped_column(default=utc_now)
