@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from physeme import __version__
-from physeme.cli import align, capture, demo, model, worker
+from physeme.cli import align, bench, capture, demo, model, physemes, worker
 from physeme.cli.common import err_console
 from physeme.errors import PhysemeError
 
@@ -31,6 +31,8 @@ app.add_typer(worker.app, name="worker")
 app.add_typer(demo.app, name="demo")
 app.add_typer(model.app, name="model")
 app.add_typer(capture.app, name="capture")
+app.add_typer(physemes.app, name="physemes")
+app.add_typer(bench.app, name="bench")
 # One command, `physeme align AUDIO ...` (unnamed, so its options follow AUDIO).
 app.add_typer(align.app)
 
