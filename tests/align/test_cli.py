@@ -97,6 +97,11 @@ def test_pronounce_option(app: typer.Typer, goforward_raw: Path) -> None:
     assert "WORD=PHONES" in str(result.exception)
 
 
+def _unboxed(text: str) -> str:
+    """Usage errors come in a rich box wrapped to the terminal's width: flatten it."""
+    return " ".join(text.replace("│", " ").split())
+
+
 def test_user_errors(app: typer.Typer, goforward_raw: Path, tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["align", str(goforward_raw), "--text", GOFORWARD])
     assert isinstance(result.exception, AlignmentError)
@@ -104,6 +109,6 @@ def test_user_errors(app: typer.Typer, goforward_raw: Path, tmp_path: Path) -> N
     result = CliRunner().invoke(
         app, ["align", str(tmp_path / "absent.wav"), "--text", "x"]
     )
-    assert result.exit_code == 2 and "does not exist" in result.output
+    assert result.exit_code == 2 and "does not exist" in _unboxed(result.output)
     result = CliRunner().invoke(app, ["align", str(goforward_raw), "--rate", "16000"])
-    assert result.exit_code == 2 and "--text" in result.output
+    assert result.exit_code == 2 and "--text" in _unboxed(result.output)

@@ -12,9 +12,10 @@ lip (insertion) as in anatomy atlases. Everything is deterministic for a given
 seed and resolution.
 
 Region labels of the surface: the outer surface is ``skin``; the inner surface
-is ``cavity`` behind the lips and between the jaws at the cheeks (free flesh),
-``bone_fixed`` above the occlusal level (maxilla, cranium) and ``bone_jaw``
-below it (mandible); the cut rim of the face follows the same split; the
+is ``cavity`` behind the lips and in a band between the jaws at the cheeks
+(free flesh), ``bone_fixed`` above it (maxilla, cranium) and ``bone_jaw``
+below it (mandible); the cut rim of the face follows the same split, so the
+fixed and the jaw-driven interfaces are always separated by free flesh; the
 mouth slit's walls are ``cavity``.
 """
 
@@ -46,6 +47,7 @@ Y_BOTTOM = -54.0  # below the menton (−50)
 Y_TOP = 110.0  # upper forehead
 MOUTH_HALF_WIDTH = 25.0  # cheilion at x = ±25
 OCCLUSAL_Y = -3.0  # maxilla above, mandible below
+CHEEK_BAND = (-14.0, 10.0)  # free flesh between the jaws (y range, mm)
 MARKER_SPACING_MM = 8.5
 
 
@@ -197,7 +199,8 @@ def build_surface(spacing_mm: float) -> Surface:
         wall_faces += [(b, a, a + n), (b, a + n, b + n)]
         mid = 0.5 * (plane[a] + plane[b])
         on_mouth = abs(mid[1]) < 2 * gap + 1e-9 and abs(mid[0]) < MOUTH_HALF_WIDTH
-        if on_mouth:
+        in_cheek_band = CHEEK_BAND[0] < mid[1] < CHEEK_BAND[1]
+        if on_mouth or in_cheek_band:
             region = REGIONS.index("cavity")
         else:
             region = REGIONS.index("bone_fixed" if mid[1] > OCCLUSAL_Y else "bone_jaw")
@@ -210,7 +213,9 @@ def build_surface(spacing_mm: float) -> Surface:
 def _inner_regions(centroid_xy: FloatArray) -> npt.NDArray[np.int64]:
     x, y = centroid_xy[:, 0], centroid_xy[:, 1]
     behind_lips = (x / 34.0) ** 2 + ((y + 1.0) / 20.0) ** 2 < 1.0
-    between_jaws = (np.abs(x) > 30.0) & (np.abs(x) < 58.0) & (y > -14.0) & (y < 10.0)
+    # The cheeks between the jaws are free flesh all the way to the face's cut
+    # rim, so the fixed maxilla and the moving mandible never share an edge.
+    between_jaws = (np.abs(x) > 30.0) & (y > CHEEK_BAND[0]) & (y < CHEEK_BAND[1])
     cavity = behind_lips | between_jaws
     upper = y > OCCLUSAL_Y
     region = np.where(upper, REGIONS.index("bone_fixed"), REGIONS.index("bone_jaw"))
