@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from physeme import __version__
-from physeme.cli import align, bench, capture, demo, model, physemes, worker
+from physeme.cli import align, bench, capture, demo, jobs, model, physemes, serve, token, worker
 from physeme.cli.common import err_console
 from physeme.errors import PhysemeError
 
@@ -31,10 +31,14 @@ app.add_typer(worker.app, name="worker")
 app.add_typer(demo.app, name="demo")
 app.add_typer(model.app, name="model")
 app.add_typer(capture.app, name="capture")
+app.add_typer(jobs.app, name="jobs")
+app.add_typer(token.app, name="token")
 app.add_typer(physemes.app, name="physemes")
 app.add_typer(bench.app, name="bench")
 # One command, `physeme align AUDIO ...` (unnamed, so its options follow AUDIO).
 app.add_typer(align.app)
+# One command, `physeme serve` (unnamed, like align).
+app.add_typer(serve.app)
 
 
 def _version_callback(value: bool) -> None:

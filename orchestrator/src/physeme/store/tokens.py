@@ -22,6 +22,7 @@ from physeme.store.models import ApiToken, TokenRole
 
 #: Prefix of every token, so a leaked one is easy to recognise (and to scan for).
 TOKEN_PREFIX = "phy"
+_MAX_TOKEN_ID = 2**31 - 1
 _TOKEN_RE = re.compile(rf"^{TOKEN_PREFIX}_([0-9]{{1,18}})_([A-Za-z0-9_-]{{43}})$")
 
 
@@ -48,7 +49,10 @@ def verify_token(session: Session, presented: str) -> ApiToken | None:
     match = _TOKEN_RE.match(presented.strip())
     if match is None:
         return None
-    token = session.get(ApiToken, int(match.group(1)))
+    token_id = int(match.group(1))
+    # Ids are 32-bit integer keys; a longer id cannot exist (and PostgreSQL
+    # would reject the lookup with an error instead of "not found").
+    token = session.get(ApiToken, token_id) if token_id <= _MAX_TOKEN_ID else None
     expected = token.secret_sha256 if token is not None else _digest("")
     matches = hmac.compare_digest(_digest(match.group(2)), expected)
     if token is None or not matches or not token.is_active:

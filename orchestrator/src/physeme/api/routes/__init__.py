@@ -1,0 +1,1 @@
+"""The REST service's routers: jobs, the catalog (captures, models), operations."""
