@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -34,3 +35,30 @@ def shared_data() -> Path:
             pytest.fail(f"shared data not found at {path} (CI must have it)")
         pytest.skip(f"shared data not found at {path}")
     return path
+
+
+@pytest.fixture(scope="session")
+def generated_face_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The generated face (spec for ~30k tets) built into a model bundle, once per run.
+
+    Returns the bundle directory; its anatomy spec is the sibling ``spec``.
+    """
+    from physeme.model.generate import generate_face
+    from physeme.settings import find_executable
+
+    root = tmp_path_factory.mktemp("generated-face")
+    generate_face(root / "spec", target_tets=30000, seed=1)
+    subprocess.run(
+        [
+            str(find_executable("physeme-model")),
+            "build",
+            str(root / "spec"),
+            str(root / "bundle"),
+            "--tets",
+            "30000",
+        ],
+        check=True,
+        capture_output=True,
+        timeout=600,
+    )
+    return root / "bundle"

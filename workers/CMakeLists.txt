@@ -50,7 +50,7 @@ target_link_libraries(physeme
   PUBLIC physeme_proto Eigen3::Eigen TBB::tbb
   PRIVATE physeme::deps)
 
-foreach(module base io worker mesh material fem solve model)
+foreach(module base io worker mesh material fem solve model markers inverse)
   add_subdirectory(src/${module})
 endforeach()
 
@@ -66,3 +66,7 @@ target_compile_options(physeme-model PRIVATE -Wall -Wextra)
 add_executable(physeme-bench-fem tools/physeme_bench_fem_main.cc)
 target_link_libraries(physeme-bench-fem PRIVATE physeme::physeme)
 target_compile_options(physeme-bench-fem PRIVATE -Wall -Wextra)
+
+add_executable(physeme-bench-invert tools/physeme_bench_invert_main.cc)
+target_link_libraries(physeme-bench-invert PRIVATE physeme::physeme)
+target_compile_options(physeme-bench-invert PRIVATE -Wall -Wextra)

@@ -7,8 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from physeme.capture import CaptureError, MarkerTake, read_take_arrays, write_take_arrays
+from physeme.capture import (
+    CaptureError,
+    MarkerTake,
+    read_take_arrays,
+    write_take_arrays,
+)
 
 
 def test_same_take_same_name_and_round_trip(small_take: MarkerTake, tmp_path: Path) -> None:

@@ -10,7 +10,6 @@ from pathlib import Path
 import ezc3d  # type: ignore[import-untyped]
 import numpy as np
 import pytest
-
 from physeme.capture import CaptureError, read_c3d
 
 VENDOR_SHAPES = {

@@ -6,10 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
-
 from physeme.capture import CaptureError
 from physeme.cli.capture import app
+from typer.testing import CliRunner
 
 runner = CliRunner()
 

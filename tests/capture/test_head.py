@@ -6,8 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from physeme.capture import CaptureError, MarkerTake, read_c3d, rigid_fit, stabilize_head
+from physeme.capture import (
+    CaptureError,
+    MarkerTake,
+    read_c3d,
+    rigid_fit,
+    stabilize_head,
+)
 
 
 def _random_rotations(rng: np.random.Generator, n: int, max_angle: float) -> np.ndarray:

@@ -6,8 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from physeme.capture import CaptureError, MarkerTake, load_marker_map, map_markers, read_c3d
+from physeme.capture import (
+    CaptureError,
+    MarkerTake,
+    load_marker_map,
+    map_markers,
+    read_c3d,
+)
 
 
 def test_json_map_selects_renames_and_orders(small_take: MarkerTake, tmp_path: Path) -> None:

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import soundfile  # type: ignore[import-untyped]
-
 from physeme.capture import (
     CaptureError,
     MarkerTake,

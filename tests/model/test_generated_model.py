@@ -10,8 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from physeme.model.bundle import BundleError, read_bundle
-from physeme.model.generate import generate_face
-from physeme.settings import find_executable
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker import WorkerProcess
 
@@ -19,24 +17,8 @@ PHYSEME = Path(sys.executable).parent / "physeme"
 
 
 @pytest.fixture(scope="module")
-def face(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    root = tmp_path_factory.mktemp("generated")
-    spec = generate_face(root / "spec", target_tets=30000, seed=1)
-    assert len(spec.muscles) == 39
-    subprocess.run(
-        [
-            str(find_executable("physeme-model")),
-            "build",
-            str(root / "spec"),
-            str(root / "bundle"),
-            "--tets",
-            "30000",
-        ],
-        check=True,
-        capture_output=True,
-        timeout=300,
-    )
-    return root / "spec", root / "bundle"
+def face(generated_face_bundle: Path) -> tuple[Path, Path]:
+    return generated_face_bundle.parent / "spec", generated_face_bundle
 
 
 def test_bundle_has_every_muscle_and_marker(face: tuple[Path, Path]) -> None:

@@ -9,6 +9,8 @@
 #include <thread>
 
 #include "physeme/base/versions.h"
+#include "physeme/inverse/face_model.h"
+#include "simulation.h"
 #include "physeme/model/bundle.h"
 #include "physeme/model/sha256.h"
 
@@ -50,24 +52,37 @@ v1::Envelope Server::LoadModel(const v1::Envelope& request) {
     case v1::LoadModel::SOURCE_NOT_SET:
       throw std::invalid_argument("LoadModel: set path (a bundle directory or model.pb) or bundle");
   }
-  mesh::TetMesh mesh = model::ToTetMesh(loaded.bundle);
-  auto next = std::make_unique<const LoadedModel>(
-      LoadedModel{std::move(loaded.bundle), std::move(mesh), std::move(loaded.sha256)});
+  auto face = std::make_unique<inverse::FaceModel>(inverse::FaceModel::FromBundle(loaded.bundle));
+  // Skin nodes in first-use order over the skin triangles (Forward's skin rows).
+  std::vector<int> skin_nodes;
+  std::vector<char> seen(face->mesh().num_nodes(), 0);
+  for (int node : loaded.bundle.skin_triangles())
+    if (!seen[node]) {
+      seen[node] = 1;
+      skin_nodes.push_back(node);
+    }
+  auto next = std::make_unique<const LoadedModel>(LoadedModel{
+      std::move(loaded.bundle), std::move(face), std::move(skin_nodes), std::move(loaded.sha256)});
   v1::Envelope reply = Reply(request);
   v1::ModelLoaded* done = reply.mutable_model_loaded();
-  done->set_nodes(static_cast<uint32_t>(next->mesh.num_nodes()));
-  done->set_tets(static_cast<uint32_t>(next->mesh.num_tets()));
+  done->set_nodes(static_cast<uint32_t>(next->mesh().num_nodes()));
+  done->set_tets(static_cast<uint32_t>(next->mesh().num_tets()));
   done->set_muscles(static_cast<uint32_t>(next->bundle.muscles_size()));
   done->set_markers(static_cast<uint32_t>(next->bundle.markers_size()));
-  done->set_fixed_nodes(static_cast<uint32_t>(next->mesh.fixed_nodes().size()));
-  done->set_jaw_nodes(static_cast<uint32_t>(next->mesh.jaw_nodes().size()));
-  done->set_free_nodes(static_cast<uint32_t>(next->mesh.free_nodes().size()));
+  done->set_fixed_nodes(static_cast<uint32_t>(next->mesh().fixed_nodes().size()));
+  done->set_jaw_nodes(static_cast<uint32_t>(next->mesh().jaw_nodes().size()));
+  done->set_free_nodes(static_cast<uint32_t>(next->mesh().free_nodes().size()));
   done->set_bundle_sha256(next->sha256);
-  done->set_volume_m3(next->mesh.total_volume());
+  done->set_volume_m3(next->mesh().total_volume());
   std::cerr << "physeme-worker: loaded model " << next->sha256.substr(0, 12) << " ("
-            << next->mesh.num_tets() << " tets, " << next->mesh.num_nodes() << " nodes)\n";
+            << next->mesh().num_tets() << " tets, " << next->mesh().num_nodes() << " nodes)\n";
   model_ = std::move(next);
   return reply;
+}
+
+const LoadedModel& Server::RequireModel(const char* request) const {
+  if (!model_) throw FailedPrecondition(std::string(request) + " needs a model: send LoadModel first");
+  return *model_;
 }
 
 bool Server::Handle(const v1::Envelope& request,
@@ -110,6 +125,12 @@ bool Server::Handle(const v1::Envelope& request,
     }
     case v1::Envelope::kLoadModel:
       emit(LoadModel(request));
+      return true;
+    case v1::Envelope::kForward:
+      RunForward(RequireModel("Forward").face(), model_->skin_nodes, request, emit);
+      return true;
+    case v1::Envelope::kInvertShard:
+      RunInvertShard(RequireModel("InvertShard").face(), request, emit);
       return true;
     case v1::Envelope::kShutdown: {
       v1::Envelope reply = Reply(request);
@@ -168,6 +189,8 @@ int Server::Serve(io::ByteSource* in, io::ByteSink* out) {
       bool keep_going = true;
       try {
         keep_going = Handle(request, emit);
+      } catch (const FailedPrecondition& e) {
+        emit(ErrorReply(request.request_id(), v1::Error::FAILED_PRECONDITION, e.what(), false));
       } catch (const std::invalid_argument& e) {
         emit(ErrorReply(request.request_id(), v1::Error::INVALID_ARGUMENT, e.what(), false));
       } catch (const std::exception& e) {

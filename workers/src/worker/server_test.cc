@@ -198,7 +198,7 @@ TEST_F(LoadModelTest, LoadsABuiltBundleByPathOrBytes) {
   }
   EXPECT_EQ(replies[1].request_id(), 2u);
   ASSERT_NE(server.model(), nullptr);
-  EXPECT_EQ(server.model()->mesh.num_tets(), expected.bundle.tets_size() / 4);
+  EXPECT_EQ(server.model()->mesh().num_tets(), expected.bundle.tets_size() / 4);
   EXPECT_EQ(server.model()->sha256, expected.sha256);
 }
 
@@ -236,6 +236,92 @@ TEST_F(LoadModelTest, CorruptBundlesAreInvalidArgumentsAndKeepTheOldModel) {
   }
   ASSERT_NE(server.model(), nullptr);
   EXPECT_EQ(server.model()->sha256, good.sha256);
+}
+
+// Forward then InvertShard on the forward markers: the streamed protocol of
+// the simulation requests, end to end through Serve.
+TEST_F(LoadModelTest, ForwardThenInvertShardStreamFramesAndAFinalReply) {
+  const model::LoadedBundle loaded = model::ReadBundle((*dir_ / "bundle").string());
+  const int muscles = loaded.bundle.muscles_size();
+  const int markers = loaded.bundle.markers_size();
+  int rigid = 0;
+  for (const auto& m : loaded.bundle.markers()) rigid += m.rigid() ? 1 : 0;
+
+  v1::Envelope forward = Request(2);
+  for (int f = 0; f < 3; ++f) {
+    v1::ForwardInput* input = forward.mutable_forward()->add_frames();
+    for (int i = 0; i < muscles; ++i) input->add_activations(i == 0 ? 0.1 * f : 0.0);
+    for (int k = 0; k < 3; ++k) input->add_jaw(0.0);
+  }
+  forward.mutable_forward()->set_first_frame(10);
+  v1::Envelope no_model_forward = forward;
+  {
+    // Without a model: FAILED_PRECONDITION, and the worker keeps serving.
+    Server fresh(ServerOptions{});
+    io::StringSource input(Frame(no_model_forward));
+    io::StringSink output;
+    EXPECT_EQ(fresh.Serve(&input, &output), kExitOk);
+    const auto replies = ReadAll(output.bytes());
+    ASSERT_EQ(replies.size(), 1u);
+    EXPECT_EQ(replies[0].error().code(), v1::Error::FAILED_PRECONDITION);
+  }
+  Server server(ServerOptions{});
+  io::StringSource input(Frame(LoadPath(1, (*dir_ / "bundle").string())) + Frame(forward));
+  io::StringSink output;
+  EXPECT_EQ(server.Serve(&input, &output), kExitOk);
+  auto replies = ReadAll(output.bytes());
+  ASSERT_EQ(replies.size(), 5u);  // ModelLoaded, 3 ForwardFrame, ForwardDone
+  std::string observed;
+  for (int f = 0; f < 3; ++f) {
+    const v1::Envelope& reply = replies[1 + f];
+    ASSERT_TRUE(reply.has_forward_frame()) << reply.DebugString();
+    EXPECT_EQ(reply.request_id(), 2u);
+    EXPECT_EQ(reply.forward_frame().frame(), static_cast<uint32_t>(10 + f));
+    EXPECT_EQ(reply.forward_frame().summary().status(), "converged");
+    EXPECT_EQ(reply.forward_frame().marker_positions().size(),
+              static_cast<size_t>(markers) * 3 * sizeof(double));
+    observed += reply.forward_frame().marker_positions();
+  }
+  ASSERT_TRUE(replies[4].has_forward_done());
+  EXPECT_EQ(replies[4].forward_done().frames(), 3u);
+  EXPECT_EQ(replies[4].forward_done().failed_frames(), 0u);
+  EXPECT_EQ(replies[4].forward_done().final_state().activations(0), 0.2);
+
+  v1::Envelope invert = Request(3);
+  v1::InvertShard* shard = invert.mutable_invert_shard();
+  shard->set_first_frame(100);
+  shard->set_frame_count(3);
+  shard->set_marker_count(static_cast<uint32_t>(markers));
+  shard->set_markers(observed);
+  shard->set_commit_start(101);
+  v1::Envelope bad = invert;
+  bad.set_request_id(4);
+  bad.mutable_invert_shard()->set_marker_count(static_cast<uint32_t>(markers + 1));
+  io::StringSource input2(Frame(LoadPath(1, (*dir_ / "bundle").string())) + Frame(invert) +
+                          Frame(bad));
+  io::StringSink output2;
+  EXPECT_EQ(server.Serve(&input2, &output2), kExitOk);
+  replies = ReadAll(output2.bytes());
+  ASSERT_EQ(replies.size(), 6u);  // ModelLoaded, 3 InverseFrame, ShardDone, Error
+  for (int f = 0; f < 3; ++f) {
+    const v1::InverseFrame& frame = replies[1 + f].inverse_frame();
+    EXPECT_EQ(frame.frame(), static_cast<uint32_t>(100 + f));
+    EXPECT_EQ(frame.burn_in(), f == 0);
+    EXPECT_EQ(frame.activations_size(), muscles);
+    EXPECT_EQ(frame.head_pose_size(), 16);
+    if (markers - rigid >= 6) {
+      EXPECT_EQ(frame.status(), "converged") << frame.message();
+      EXPECT_LT(frame.marker_rms_mm(), 0.05);
+    } else {
+      EXPECT_EQ(frame.status(), "insufficient_markers") << frame.message();
+    }
+  }
+  ASSERT_TRUE(replies[4].has_shard_done());
+  EXPECT_EQ(replies[4].shard_done().frames(), 3u);
+  EXPECT_FALSE(replies[4].shard_done().stopped_early());
+  ASSERT_TRUE(replies[5].has_error());
+  EXPECT_EQ(replies[5].error().code(), v1::Error::INVALID_ARGUMENT);
+  EXPECT_NE(replies[5].error().message().find("marker_count"), std::string::npos);
 }
 
 }  // namespace

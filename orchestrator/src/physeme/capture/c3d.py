@@ -234,3 +234,25 @@ def _reason(err: Exception) -> str:
     """ezc3d's message without its stream-state suffix and its advice about its options."""
     text = str(err).replace(": iostream error", "").split(". If you want to ignore")[0]
     return text.strip().rstrip(".") or type(err).__name__
+
+
+def write_c3d(take: MarkerTake, path: Path | str) -> Path:
+    """Writes a take's markers as a C3D file (millimetres, POINT:RATE = the take's rate).
+
+    Missing samples (NaN) are written the C3D way, with a residual of −1, so
+    :func:`read_c3d` (and other readers) give them back as missing.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    c3d = ezc3d.c3d()
+    c3d["parameters"]["POINT"]["RATE"]["value"] = [float(take.rate_hz)]
+    c3d["parameters"]["POINT"]["LABELS"]["value"] = list(take.marker_names)
+    points = np.ones((4, take.n_markers, take.n_frames))
+    points[:3] = take.positions.transpose(2, 1, 0)
+    c3d["data"]["points"] = points
+    c3d.add_parameter("POINT", "UNITS", ["mm"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    c3d.write(str(path))
+    return path

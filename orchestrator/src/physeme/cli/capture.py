@@ -1,24 +1,25 @@
-"""``physeme capture ...``: inspect marker captures (C3D, TRC, CSV)."""
+"""``physeme capture ...``: inspect marker captures (C3D, TRC, CSV) and generate speech captures."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import typer
 from rich.table import Table
 
 from physeme.capture.axes import AxisMap
+from physeme.capture.errors import CaptureError
 from physeme.capture.readers import read_markers
 from physeme.capture.summary import summarize
-from physeme.cli.common import OutputFormat, console, print_json
+from physeme.cli.common import OutputFormat, console, err_console, print_json
 
-app = typer.Typer(help="Inspect motion-capture takes: marker files (C3D, TRC, CSV).")
+app = typer.Typer(help="Inspect motion-capture takes (C3D, TRC, CSV) and generate speech captures.")
 
 
 @app.callback()
 def capture() -> None:
-    """Inspect motion-capture takes: marker files (C3D, TRC, CSV)."""
+    """Inspect motion-capture takes (C3D, TRC, CSV) and generate speech captures."""
 
 
 def _axis_map(spec: str) -> AxisMap:
@@ -72,3 +73,65 @@ def info_command(
     console.print(table)
     if plot is not None:
         console.print(f"plot written to {plot}")
+
+
+@app.command("generate")
+def generate_command(
+    out: Annotated[Path, typer.Argument(help="Directory for the generated capture.")],
+    model: Annotated[
+        Path,
+        typer.Option(
+            help="Model bundle to simulate on (finer than the "
+            "inverse's model, to avoid inverse crime)."
+        ),
+    ],
+    corpus: Annotated[str, typer.Option(help="demo (38 words x 2) or full (144 x 3).")] = "demo",
+    max_takes: Annotated[
+        int | None, typer.Option(min=1, help="Only the first N corpus takes.")
+    ] = None,
+    heldout: Annotated[bool, typer.Option(help="Also simulate the held-out words.")] = True,
+    noise_mm: Annotated[
+        float, typer.Option(min=0.0, max=5.0, help="Marker noise σ per axis, mm.")
+    ] = 0.4,
+    seed: Annotated[int, typer.Option(help="Seed of variation, head motion, noise, gaps.")] = 0,
+) -> None:
+    """Generate a speech capture: words spoken by espeak-ng (WAV + its phone timings),
+    articulated as muscle activations with coarticulation, forward-simulated on MODEL,
+    markers with rigid head motion, noise and occlusion gaps, written as real C3D files
+    (+ WAV, transcript, TextGrid) with the ground truth kept in *.truth.npz."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    from physeme.capture.generated import CaptureOptions, generate_capture
+
+    if corpus not in ("demo", "full"):
+        raise CaptureError(f"--corpus must be demo or full, not {corpus!r}")
+    size: Literal["demo", "full"] = "full" if corpus == "full" else "demo"
+    options = CaptureOptions(
+        corpus_size=size,
+        max_takes=max_takes,
+        include_heldout=heldout,
+        noise_mm=noise_mm,
+        seed=seed,
+    )
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+    ) as bar:
+        task = bar.add_task("simulating", total=None)
+
+        def report(name: str, done: int, total: int) -> None:
+            bar.update(task, description=f"simulating {name}", completed=done, total=total)
+
+        takes = generate_capture(out, model, options, progress=report)
+    frames = sum(t.frames for t in takes)
+    failed = sum(t.failed_frames for t in takes)
+    console.print(f"wrote {len(takes)} takes ({frames} frames, {failed} not converged) to {out}")

@@ -8,9 +8,9 @@
 // (truncation, oversize prefix) are answered with a fatal Error and end the
 // loop with a non-zero status.
 //
-// Requests are handled one at a time, in order. Handlers for requests that
-// later modules add (Forward, InvertShard) register through `Handle`'s
-// dispatch on the body case.
+// Requests are handled one at a time, in order. Forward and InvertShard
+// (worker/simulation.h) stream one reply per frame and a final one; they need
+// a loaded model (FAILED_PRECONDITION otherwise).
 //
 // LoadModel reads a model bundle (model/bundle.h), validates it, builds its
 // mesh::TetMesh and keeps both as the worker's model, replacing the previous
@@ -22,9 +22,12 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <stdexcept>
+#include <vector>
 #include <string>
 
 #include "physeme/io/delimited.h"
+#include "physeme/inverse/face_model.h"
 #include "physeme/mesh/tet_mesh.h"
 #include "physeme/v1/model.pb.h"
 #include "physeme/v1/worker.pb.h"
@@ -45,11 +48,22 @@ enum ExitStatus : int {
   kExitIoError = 4,         // reading or writing the pipes failed
 };
 
+// A request that needs state the worker does not have (no model loaded):
+// answered with FAILED_PRECONDITION.
+class FailedPrecondition : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
 // The model a worker holds after LoadModel. Immutable.
 struct LoadedModel {
   v1::ModelBundle bundle;
-  mesh::TetMesh mesh;
-  std::string sha256;  // Of the serialized bundle (hex).
+  std::unique_ptr<const inverse::FaceModel> face_model;  // Mesh, assembler, markers, jaw limits.
+  std::vector<int> skin_nodes;  // Nodes of the skin triangles, first-use order.
+  std::string sha256;           // Of the serialized bundle (hex).
+
+  const inverse::FaceModel& face() const { return *face_model; }
+  const mesh::TetMesh& mesh() const { return face_model->mesh(); }
 };
 
 class Server {
@@ -74,6 +88,7 @@ class Server {
                           bool fatal) const;
 
   v1::Envelope LoadModel(const v1::Envelope& request);
+  const LoadedModel& RequireModel(const char* request) const;
 
   ServerOptions options_;
   std::unique_ptr<const LoadedModel> model_;

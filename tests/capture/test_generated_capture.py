@@ -1,0 +1,90 @@
+"""The generated speech capture's pieces, on the generated face through a real worker."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from physeme.capture.c3d import read_c3d, write_c3d
+from physeme.capture.generated import forward_markers, head_motion, occlusion_gaps
+from physeme.capture.speech import generate_speech_takes
+from physeme.capture.take import MarkerTake
+from physeme.model.bundle import ModelBundle, read_bundle
+from physeme.settings import WorkerSettings
+from physeme.v1 import worker_pb2 as pb
+from physeme.worker import WorkerProcess
+
+
+@pytest.fixture(scope="module")
+def model(generated_face_bundle: Path) -> ModelBundle:
+    return read_bundle(generated_face_bundle)
+
+
+@pytest.fixture(scope="module")
+def worker(model: ModelBundle) -> Iterator[WorkerProcess]:
+    with WorkerProcess(WorkerSettings(request_timeout_s=300)) as process:
+        process.request(pb.LoadModel(path=str(model.path)))
+        yield process
+
+
+def test_speech_signal_drives_the_face(
+    worker: WorkerProcess, model: ModelBundle, tmp_path: Path
+) -> None:
+    take = generate_speech_takes(
+        tmp_path, corpus_size="demo", plot=False, include_heldout=False
+    )[0]
+    assert list(take.muscle_names) == model.muscle_names
+    # The first frames of "peep": rest, then the lips start closing for the /p/.
+    frames = slice(0, 8)
+    markers, failed = forward_markers(
+        worker, model, take.activations[frames], take.jaw[frames]
+    )
+    assert failed == 0
+    rest = model.marker_positions_m() * 1e3
+    assert markers.shape == (8, len(rest), 3)
+    np.testing.assert_allclose(
+        markers[0], rest, atol=0.5
+    )  # frame 0: a small resting tone
+    motion = np.linalg.norm(markers[-1] - rest, axis=1)
+    assert motion.max() > 0.05
+
+
+def test_head_motion_is_rigid_and_smooth() -> None:
+    rng = np.random.default_rng(0)
+    transforms = head_motion(240, 120.0, 3.0, 5.0, rng, np.array([0.0, 20.0, 10.0]))
+    rotations = transforms[:, :3, :3]
+    np.testing.assert_allclose(
+        rotations @ rotations.transpose(0, 2, 1),
+        np.tile(np.eye(3), (240, 1, 1)),
+        atol=1e-12,
+    )
+    np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-12)
+    step = np.abs(np.diff(transforms[:, :3, 3], axis=0)).max()
+    assert step < 0.5  # mm per frame at 120 Hz: smooth
+    assert np.abs(transforms[:, :3, 3]).max() > 0.5  # it does move
+
+
+def test_occlusion_gaps_hit_the_requested_fraction() -> None:
+    mask = occlusion_gaps(1000, 50, 0.02, 120.0, np.random.default_rng(3))
+    assert 0.02 <= mask.mean() < 0.03
+    runs = np.diff(
+        np.concatenate([[0], mask[:, mask.any(axis=0)][:, 0].astype(int), [0]])
+    )
+    assert (runs == 1).sum() >= 1  # gaps are contiguous runs, not scattered samples
+
+
+def test_c3d_round_trip_keeps_gaps(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    positions = rng.normal(0, 50, size=(30, 4, 3))
+    positions[5:9, 2] = np.nan
+    take = MarkerTake(
+        positions=positions, marker_names=("a", "b", "c", "d"), rate_hz=120.0
+    )
+    back = read_c3d(write_c3d(take, tmp_path / "take.c3d"))
+    assert back.rate_hz == 120.0 and back.marker_names == take.marker_names
+    np.testing.assert_allclose(
+        back.positions, positions, rtol=1e-6, atol=1e-4
+    )  # float32
+    assert np.isnan(back.positions[5:9, 2]).all()

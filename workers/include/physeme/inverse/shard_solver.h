@@ -1,0 +1,231 @@
+// Per-frame inverse solve: observed markers → muscle activations a and jaw
+// parameters θ (DESIGN §3 "Inverse activation, per frame"; Sifakis et al. 2005).
+//
+// For each frame the markers are first brought into the model frame: the
+// head pose is fitted to the model's rigid markers (markers/head_pose.h,
+// reference = their rest positions m(X)); a model without ≥ 3 rigid markers
+// takes frames as already in the model frame (identity pose). Then a Ceres
+// problem over q = (a, θ), a ∈ [0, 1]^#muscles and θ ∈ [JawLimits.lower,
+// JawLimits.upper] (parameter bounds, so they hold exactly), minimizes
+// ½ Σ of the squared residual blocks (all in millimetres):
+//
+//   data      r = 1000 · wᵢ (mᵢ(x*(q)) − m̂ᵢ)   visible, non-rigid markers only
+//   temporal  √α (a − a_prev),   √α_θ · L (θ − θ_prev)
+//   small     √β a
+//   jaw prior √γ · L (θ − θ_rest)
+//
+// with x*(q) the quasistatic equilibrium (solve/newton.h), wᵢ the per-marker
+// weights (dimensionless, default 1) and L = diag(jaw_lever_mm, 1000, 1000)
+// turning θ into millimetres of chin motion (mm/rad, mm/m). α, β, γ are in mm²
+// per unit² (so α = 1 means: changing an activation by 0.1 costs as much as a
+// 0.1 mm marker error). Missing markers (any NaN in the row) get no residual;
+// no NaN ever reaches Ceres.
+//
+// Ceres bridge: an EvaluationCallback solves the equilibrium ONCE per
+// evaluation point (warm-started from the equilibrium x_c at the last
+// accepted LM iterate q_c, moved by the first-order prediction
+// (dx/dq)(q − q_c)), and all blocks read it; a Jacobian evaluation computes
+// dx/dq with one factorization + one blocked solve (ComputeSensitivities) and
+// chains it through ∂m/∂x (markers/embedding.h) — or reuses earlier
+// sensitivities, see JacobianPolicy. A failed equilibrium makes the data
+// block's Evaluate return false, so Ceres shrinks its step. Jacobian columns
+// w.r.t. θ include the jaw-driven nodes' own motion ∂x_J/∂θ. Levenberg–
+// Marquardt with DENSE_QR (#muscles + 3 unknowns); Ceres' projected line
+// search is off (it would cost a sensitivity solve per trial).
+//
+// Cost per warm frame (measured, see physeme-bench-invert): ~2 LM
+// iterations; with kExact that is ~2 sensitivity solves (each ≈ 2–3
+// factorizations' worth: the exact stiffness, unit-activation forces, K_FJ,
+// factor, blocked solve) plus ~4–6 Newton iterations (one assembly each).
+//
+// Frames warm-start from the previous good frame's (a, θ, x). A frame that
+// fails (status other than kConverged) is reported and leaves the state
+// untouched, so the next frame restarts from the last good state. Failures
+// on user data are statuses, never exceptions; exceptions
+// (std::invalid_argument) are for inputs of the wrong shape and invalid
+// options or states.
+//
+// Not thread-safe: one ShardSolver per thread (it owns a QuasistaticSolver
+// with a cached factorization). The FaceModel must outlive it.
+#pragma once
+
+#include <Eigen/Core>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "physeme/inverse/face_model.h"
+#include "physeme/markers/embedding.h"
+#include "physeme/markers/head_pose.h"
+#include "physeme/solve/newton.h"
+
+namespace physeme::inverse {
+
+// How often the data block's Jacobian gets fresh sensitivities dx/dq.
+enum class JacobianPolicy {
+  // At every Jacobian evaluation (every accepted LM iterate): exact.
+  kExact,
+  // Once per frame, at its start point; later LM iterations of the frame
+  // chain ∂m/∂x at the current x with those dx/dq. Saves one factorization
+  // and one blocked solve per extra LM iteration; the LM model is then
+  // approximate (steps are still accepted only on a true cost decrease).
+  kOncePerFrame,
+  // Like kOncePerFrame, but dx/dq carries over from earlier frames while it
+  // is at most `max_jacobian_age_frames` frames old; it is refreshed at a
+  // frame's start point when older, or when the previous frame did not
+  // converge or needed more than `refresh_after_lm_iterations` LM iterations
+  // (a sign the old Jacobian no longer fits). Most frames then cost only
+  // equilibrium solves (PCG with the cached factorization).
+  kReuseAcrossFrames,
+};
+
+struct InverseOptions {
+  // Per-marker weights wᵢ (empty = all 1; else #markers values ≥ 0).
+  std::vector<double> marker_weights;
+  // α: temporal smoothness of activations, mm² per unit².
+  double temporal_activation_weight = 1.0;
+  // α_θ: temporal smoothness of the jaw (on L·Δθ, mm), dimensionless.
+  double temporal_jaw_weight = 0.01;
+  // β: small-activation penalty, mm² per unit².
+  double small_activation_weight = 0.01;
+  // γ: jaw prior toward JawLimits.rest (on L·(θ − θ_rest), mm), dimensionless.
+  double jaw_prior_weight = 1e-4;
+  // L's first entry: mm of chin motion per rad of opening.
+  double jaw_lever_mm = 100.0;
+  // Fit the rigid markers too (they normally only give the head pose).
+  bool fit_rigid_markers = false;
+  // Fewer visible fitted markers than this → kInsufficientMarkers.
+  int min_visible_markers = 6;
+  // A finished LM whose marker RMS exceeds this is kNotConverged (garbage
+  // frame, unreachable targets), mm.
+  double max_marker_rms_mm = 5.0;
+  // Levenberg–Marquardt.
+  int max_lm_iterations = 20;
+  // Stop when an accepted step lowers the cost by less than this fraction
+  // (1e-3 of a noise-level cost is far below the noise; costs one LM
+  // iteration to detect, without a Jacobian evaluation).
+  double function_tolerance = 1e-3;
+  double gradient_tolerance = 1e-10;
+  double parameter_tolerance = 1e-8;
+  double initial_trust_region_radius = 1e4;  // Large = start near Gauss–Newton.
+  JacobianPolicy jacobian_policy = JacobianPolicy::kExact;
+  // Start each trial equilibrium at the first-order prediction
+  // x_c + (dx/dq)(q − q_c) from the last accepted iterate c (the sensitivities
+  // are at hand), instead of at x_c.
+  bool predict_equilibrium = true;
+  // kReuseAcrossFrames only (see there).
+  int max_jacobian_age_frames = 4;
+  int refresh_after_lm_iterations = 3;
+  // Newton for the equilibria. The default uses PCG preconditioned by the
+  // cached factorization (the sensitivity one at the current iterate).
+  solve::NewtonOptions newton = DefaultNewton();
+  markers::HeadPoseOptions head_pose;
+
+  static solve::NewtonOptions DefaultNewton();
+  bool IsValid(std::string* why) const;
+};
+
+enum class FrameStatus {
+  kConverged,
+  kNotConverged,        // LM hit its iteration limit, or the fit is too poor.
+  kFailedEquilibrium,   // No equilibrium at the frame's start point.
+  kInsufficientMarkers, // Too few visible markers (fitted or rigid).
+  kInvalidInput,        // ±inf in the frame.
+};
+
+const char* FrameStatusName(FrameStatus status);
+
+struct FrameResult {
+  int frame = 0;                       // Index within the Run's sequence.
+  FrameStatus status = FrameStatus::kInvalidInput;
+  std::string message;
+  Eigen::VectorXd activations;         // #muscles, in [0, 1] (the start point if failed).
+  Eigen::Vector3d jaw = Eigen::Vector3d::Zero();  // θ: rad, m, m.
+  Eigen::Matrix4d head_pose = Eigen::Matrix4d::Identity();  // capture_from_model.
+  int visible_markers = 0;             // Fitted markers with a residual.
+  double marker_rms_mm = 0.0;          // sqrt(mean over visible of |m − m̂|²) (3-D error).
+  double marker_max_mm = 0.0;          // max over visible of |m − m̂|.
+  double cost = 0.0;                   // Final ½ Σ r², mm².
+  int lm_iterations = 0;
+  int newton_iterations = 0;           // Over every equilibrium solve of the frame.
+  int equilibrium_solves = 0;
+  int sensitivity_solves = 0;          // Factorization + blocked solve each.
+  int factorizations = 0;              // Newton's + the sensitivities'.
+  bool sensitivities_approximate = false;  // Some dx/dq used the projected K.
+  double seconds = 0.0;                // Wall time of the frame.
+  double equilibrium_seconds = 0.0;    // Of which Newton solves.
+  double sensitivity_seconds = 0.0;    // Of which dx/dq (factorization + blocked solve).
+};
+
+// What a shard carries from frame to frame: the last good frame's solution.
+struct InverseState {
+  Eigen::VectorXd activations;    // #muscles.
+  Eigen::Vector3d jaw = Eigen::Vector3d::Zero();
+  mesh::NodeMatrix x;             // Equilibrium positions for (a, θ), #nodes × 3.
+};
+
+// Observed markers of one frame: #markers × 3 in the capture frame, metres, NaN = missing.
+using MarkerFrame = markers::MarkerMatrix;
+
+// Equilibrium marker positions and their derivative w.r.t. q = (a, θ), as the
+// data block uses them. Exposed for tests and tools.
+struct MarkerResponse {
+  bool ok = false;
+  markers::MarkerMatrix positions;  // m(x*(q)), #markers × 3.
+  Eigen::MatrixXd jacobian;         // #markers·3 × (#muscles + 3), m per unit / rad / m.
+  bool approximate = false;
+  solve::NewtonSummary newton;
+};
+
+class ShardSolver {
+ public:
+  // Throws std::invalid_argument when !options.IsValid or the marker weights
+  // do not match the model.
+  ShardSolver(const FaceModel& model, InverseOptions options = {});
+  ~ShardSolver();
+  ShardSolver(const ShardSolver&) = delete;
+  ShardSolver& operator=(const ShardSolver&) = delete;
+
+  // The neutral state: a = 0, θ = rest, x = equilibrium there.
+  static InverseState RestState(const FaceModel& model);
+
+  // Checks sizes and finiteness, clamps a and θ into the bounds; throws
+  // std::invalid_argument.
+  void Reset(const InverseState& state);
+  const InverseState& state() const { return state_; }
+
+  // Solves one frame from the current state; on kConverged the state becomes
+  // this frame's solution. Throws std::invalid_argument if `observed` is not
+  // #markers × 3.
+  FrameResult SolveFrame(const MarkerFrame& observed);
+
+  // A shard: Reset(warm_start or RestState), then SolveFrame for every frame
+  // in order, calling on_frame(result) after each (return false to stop
+  // early, e.g. on cancel). Every frame is checked for shape before any is
+  // solved. Returns the state after the last good frame — the resume point.
+  InverseState Run(const std::vector<MarkerFrame>& frames,
+                   const std::optional<InverseState>& warm_start,
+                   const std::function<bool(const FrameResult&)>& on_frame);
+
+  // m(x*(q)) and ∂m/∂q at q = (a, θ), equilibrium warm-started from *x (left
+  // at the equilibrium). Throws std::invalid_argument on wrong sizes.
+  MarkerResponse Respond(const Eigen::VectorXd& activations, const Eigen::Vector3d& jaw,
+                         mesh::NodeMatrix* x);
+
+  const InverseOptions& options() const { return options_; }
+  const FaceModel& model() const { return model_; }
+
+ private:
+  struct Impl;
+  const FaceModel& model_;
+  InverseOptions options_;
+  InverseState state_;
+  std::unique_ptr<Impl> impl_;
+  markers::MarkerMatrix rigid_reference_;
+  std::vector<int> fitted_;  // Markers with a data residual.
+  int frame_counter_ = 0;
+};
+
+}  // namespace physeme::inverse

@@ -1,0 +1,82 @@
+#include "physeme/inverse/face_model.h"
+
+#include <cmath>
+#include <stdexcept>
+
+#include "physeme/model/bundle.h"
+
+namespace physeme::inverse {
+
+bool JawLimits::IsValid(std::string* why) const {
+  auto fail = [&](const char* m) {
+    if (why) *why = m;
+    return false;
+  };
+  if (!lower.allFinite() || !upper.allFinite() || !rest.allFinite())
+    return fail("jaw limits must be finite");
+  if ((lower.array() > upper.array()).any()) return fail("jaw limits need lower ≤ upper");
+  if ((rest.array() < lower.array()).any() || (rest.array() > upper.array()).any())
+    return fail("the jaw rest pose must lie within the limits");
+  return true;
+}
+
+FaceModel::FaceModel(mesh::TetMesh mesh, fem::Materials materials, fem::JawFrame jaw,
+                     JawLimits limits, std::vector<markers::EmbeddedMarker> marker_list)
+    : mesh_(std::make_unique<mesh::TetMesh>(std::move(mesh))), limits_(limits) {
+  std::string why;
+  if (!limits_.IsValid(&why)) throw std::invalid_argument("FaceModel: " + why);
+  assembler_ = std::make_unique<fem::Assembler>(*mesh_, std::move(materials), jaw);
+  markers_ = markers::MarkerSet::Create(std::move(marker_list), mesh_->num_nodes());
+  if (markers_.size() == 0) throw std::invalid_argument("FaceModel: the model has no markers");
+}
+
+FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
+  mesh::TetMesh mesh = model::ToTetMesh(bundle);  // Validates the bundle.
+  fem::Materials materials;
+  for (const v1::Material& m : bundle.materials()) {
+    material::MooneyRivlinParams p;
+    p.mu10 = m.mu10_pa();
+    p.mu01 = m.mu01_pa();
+    p.kappa = m.kappa_pa();
+    materials.regions.push_back(p);
+  }
+  for (const v1::Muscle& m : bundle.muscles()) {
+    material::FiberParams f;
+    if (m.sigma_max_pa() > 0.0) f.sigma_max = m.sigma_max_pa();
+    materials.muscles.push_back(f);
+  }
+  const v1::JawFrame& j = bundle.jaw();
+  auto vec = [](const google::protobuf::RepeatedField<double>& r) {
+    return Eigen::Vector3d(r.Get(0), r.Get(1), r.Get(2));
+  };
+  fem::JawFrame jaw;
+  jaw.tmj_point = vec(j.tmj_axis_point());
+  jaw.tmj_axis = vec(j.tmj_axis_direction()).normalized();
+  jaw.slide_direction = vec(j.slide_direction()).normalized();
+  jaw.condyle_distance = (vec(j.condyle_left()) - vec(j.condyle_right())).norm();
+  JawLimits limits;
+  // proto3 cannot tell "unset" from 0: an all-zero range keeps the defaults.
+  constexpr double kDeg = M_PI / 180.0;
+  if (j.opening_min_deg() != 0.0 || j.opening_max_deg() != 0.0) {
+    limits.lower(0) = j.opening_min_deg() * kDeg;
+    limits.upper(0) = j.opening_max_deg() * kDeg;
+  }
+  if (j.slide_min_m() != 0.0 || j.slide_max_m() != 0.0) {
+    limits.lower.tail<2>().setConstant(j.slide_min_m());
+    limits.upper.tail<2>().setConstant(j.slide_max_m());
+  }
+  limits.rest = Eigen::Vector3d::Zero().cwiseMax(limits.lower).cwiseMin(limits.upper);
+  std::vector<markers::EmbeddedMarker> list;
+  for (const v1::Marker& m : bundle.markers()) {
+    markers::EmbeddedMarker e;
+    e.name = m.name();
+    for (int k = 0; k < 3; ++k) e.nodes(k) = bundle.skin_triangles(3 * m.triangle() + k);
+    e.barycentric = vec(m.barycentric());
+    e.offset = m.offset_m();
+    e.rigid = m.rigid();
+    list.push_back(std::move(e));
+  }
+  return FaceModel(std::move(mesh), std::move(materials), jaw, limits, std::move(list));
+}
+
+}  // namespace physeme::inverse

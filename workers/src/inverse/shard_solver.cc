@@ -1,0 +1,544 @@
+#include "physeme/inverse/shard_solver.h"
+
+#include <ceres/ceres.h>
+#include <ceres/normal_prior.h>
+
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+
+namespace physeme::inverse {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+}  // namespace
+
+solve::NewtonOptions InverseOptions::DefaultNewton() {
+  solve::NewtonOptions o;
+  // The flesh's stiffness is ~10³–10⁴ N/m per node, so 1e-4 of a ~1 N start
+  // residual leaves ≪ 1 µm of marker error.
+  o.absolute_tolerance = 1e-7;
+  o.relative_tolerance = 1e-4;
+  o.linear_solver = solve::LinearSolverType::kPcgWithPreviousFactor;
+  return o;
+}
+
+bool InverseOptions::IsValid(std::string* why) const {
+  auto fail = [&](const std::string& m) {
+    if (why) *why = m;
+    return false;
+  };
+  auto nonneg = [](double v) { return std::isfinite(v) && v >= 0.0; };
+  for (size_t i = 0; i < marker_weights.size(); ++i)
+    if (!nonneg(marker_weights[i]))
+      return fail("marker_weights[" + std::to_string(i) + "] must be finite and ≥ 0");
+  if (!nonneg(temporal_activation_weight)) return fail("temporal_activation_weight must be finite and ≥ 0");
+  if (!nonneg(temporal_jaw_weight)) return fail("temporal_jaw_weight must be finite and ≥ 0");
+  if (!nonneg(small_activation_weight)) return fail("small_activation_weight must be finite and ≥ 0");
+  if (!nonneg(jaw_prior_weight)) return fail("jaw_prior_weight must be finite and ≥ 0");
+  if (!(std::isfinite(jaw_lever_mm) && jaw_lever_mm > 0.0)) return fail("jaw_lever_mm must be > 0");
+  if (min_visible_markers < 1) return fail("min_visible_markers must be ≥ 1");
+  if (!(max_marker_rms_mm > 0.0)) return fail("max_marker_rms_mm must be > 0 (or +inf)");
+  if (max_lm_iterations < 1) return fail("max_lm_iterations must be ≥ 1");
+  if (max_jacobian_age_frames < 1) return fail("max_jacobian_age_frames must be ≥ 1");
+  if (refresh_after_lm_iterations < 1) return fail("refresh_after_lm_iterations must be ≥ 1");
+  if (!nonneg(function_tolerance) || !nonneg(gradient_tolerance) || !nonneg(parameter_tolerance))
+    return fail("LM tolerances must be finite and ≥ 0");
+  if (!(std::isfinite(initial_trust_region_radius) && initial_trust_region_radius > 0.0))
+    return fail("initial_trust_region_radius must be > 0");
+  std::string sub;
+  if (!newton.IsValid(&sub)) return fail("newton: " + sub);
+  if (!head_pose.IsValid(&sub)) return fail("head_pose: " + sub);
+  return true;
+}
+
+const char* FrameStatusName(FrameStatus status) {
+  switch (status) {
+    case FrameStatus::kConverged: return "converged";
+    case FrameStatus::kNotConverged: return "not_converged";
+    case FrameStatus::kFailedEquilibrium: return "failed_equilibrium";
+    case FrameStatus::kInsufficientMarkers: return "insufficient_markers";
+    case FrameStatus::kInvalidInput: return "invalid_input";
+  }
+  return "unknown";
+}
+
+// ---------------------------------------------------------------------------
+// The equilibrium shared by the residual blocks of one frame's problem.
+
+struct ShardSolver::Impl {
+  Impl(const FaceModel& model, const solve::NewtonOptions& newton)
+      : model(model), solver(model.assembler(), newton) {}
+  const FaceModel& model;
+  solve::QuasistaticSolver solver;
+  // dx/dq (#nodes·3 × (#muscles + 3)) kept for kOncePerFrame/kReuseAcrossFrames;
+  // empty = compute at the next Jacobian evaluation.
+  Eigen::MatrixXd dx_dq;
+  int dx_dq_age = 0;  // Frames since it was computed.
+  bool refresh = true;
+};
+
+namespace {
+
+// Solves x*(q) once per new evaluation point, and dx/dq once per Jacobian
+// evaluation; the data cost reads the results.
+class FrameEvaluation final : public ceres::EvaluationCallback {
+ public:
+  // `dx_dq` caches the sensitivities between Jacobian evaluations (and
+  // frames); kExact ignores it.
+  FrameEvaluation(const FaceModel& model, solve::QuasistaticSolver* solver, JacobianPolicy policy,
+                  bool predict, Eigen::MatrixXd* dx_dq, double* a, double* theta,
+                  const mesh::NodeMatrix& x_start)
+      : model_(model), solver_(solver), policy_(policy), predict_(predict), dx_dq_(dx_dq), a_(a),
+        theta_(theta), x_center_(x_start) {
+    n_ = model.num_muscles();
+    center_a_ = Eigen::Map<const Eigen::VectorXd>(a, n_);
+    center_theta_ = Eigen::Map<const Eigen::Vector3d>(theta);
+  }
+
+  void PrepareForEvaluation(bool evaluate_jacobians, bool new_evaluation_point) override {
+    if (new_evaluation_point || !solved_) SolveAt(a_, theta_);
+    if (evaluate_jacobians && ok_ && !jacobian_ready_) ComputeJacobian();
+  }
+
+  // Whether (a, θ) is the point solved last; if not, solves it (a safety net:
+  // Ceres normally announces every point through PrepareForEvaluation).
+  void EnsureAt(const double* a, const double* theta, bool jacobian) {
+    bool same = solved_;
+    for (int i = 0; same && i < n_; ++i) same = a[i] == point_a_(i);
+    for (int k = 0; same && k < 3; ++k) same = theta[k] == point_theta_(k);
+    if (!same) SolveAt(a, theta);
+    if (jacobian && ok_ && !jacobian_ready_) ComputeJacobian();
+  }
+
+  bool ok() const { return ok_; }
+  const markers::MarkerMatrix& positions() const { return positions_; }
+  const Eigen::MatrixXd& jacobian() const { return jacobian_; }  // #markers·3 × (n + 3).
+  const mesh::NodeMatrix& x_center() const { return x_center_; }
+  const Eigen::VectorXd& center_a() const { return center_a_; }
+  const Eigen::Vector3d& center_theta() const { return center_theta_; }
+  bool have_center() const { return have_center_; }
+  // The equilibrium of the last solved point, if that point is (a, θ).
+  const mesh::NodeMatrix* SolvedAt(const Eigen::VectorXd& a, const Eigen::Vector3d& theta) const {
+    if (solved_ && ok_ && a == point_a_ && theta == point_theta_) return &x_;
+    if (have_center_ && a == center_a_ && theta == center_theta_) return &x_center_;
+    return nullptr;
+  }
+  bool first_ok() const { return first_ok_; }
+
+  int newton_iterations = 0;
+  int equilibrium_solves = 0;
+  int sensitivity_solves = 0;
+  int factorizations = 0;
+  bool approximate = false;
+  double equilibrium_seconds = 0.0;
+  double sensitivity_seconds = 0.0;
+
+ private:
+  void SolveAt(const double* a, const double* theta) {
+    point_a_ = Eigen::Map<const Eigen::VectorXd>(a, n_);
+    point_theta_ = Eigen::Map<const Eigen::Vector3d>(theta);
+    x_ = x_center_;
+    if (predict_ && dx_dq_->rows() == x_.size()) {
+      // First-order prediction x_c + (dx/dq) Δq: Newton starts at a residual
+      // of second order in Δq instead of first.
+      Eigen::VectorXd dq(n_ + 3);
+      dq << point_a_ - center_a_, point_theta_ - center_theta_;
+      if (dq.cwiseAbs().maxCoeff() > 0.0) {
+        const Eigen::VectorXd dx = *dx_dq_ * dq;
+        x_ += Eigen::Map<const mesh::NodeMatrix>(dx.data(), x_.rows(), 3);
+      }
+    }
+    const auto t0 = Clock::now();
+    const solve::NewtonSummary s = solver_->Solve(point_a_, point_theta_, &x_);
+    equilibrium_seconds += Since(t0);
+
+    ++equilibrium_solves;
+    newton_iterations += s.iterations;
+    factorizations += s.factorizations;
+    ok_ = s.status == solve::NewtonStatus::kConverged;
+    if (!solved_) first_ok_ = ok_;
+    solved_ = true;
+    jacobian_ready_ = false;
+    if (ok_) {
+      positions_ = model_.markers().Positions(x_);
+      ok_ = positions_.allFinite();
+    }
+  }
+
+  void ComputeJacobian() {
+    if (policy_ == JacobianPolicy::kExact || dx_dq_->size() == 0) {
+      const auto t0 = Clock::now();
+      const solve::Sensitivities s = solver_->ComputeSensitivities(x_, point_a_, point_theta_);
+      sensitivity_seconds += Since(t0);
+      ++sensitivity_solves;
+      ++factorizations;
+      if (!s.ok) {
+        ok_ = false;
+        return;
+      }
+      approximate = approximate || s.approximate;
+      dx_dq_->resize(s.dx_da.rows(), n_ + 3);
+      dx_dq_->leftCols(n_) = s.dx_da;
+      dx_dq_->rightCols<3>() = s.dx_dtheta;
+    }
+    jacobian_ = model_.markers().ChainRule(x_, *dx_dq_);
+    jacobian_ready_ = true;
+    // Jacobians are requested at accepted iterates: warm-start from here on.
+    x_center_ = x_;
+    center_a_ = point_a_;
+    center_theta_ = point_theta_;
+    have_center_ = true;
+  }
+
+  const FaceModel& model_;
+  solve::QuasistaticSolver* solver_;
+  JacobianPolicy policy_;
+  bool predict_;
+  Eigen::MatrixXd* dx_dq_;
+  const double* a_;
+  const double* theta_;
+  int n_ = 0;
+  mesh::NodeMatrix x_center_, x_;
+  Eigen::VectorXd center_a_;
+  Eigen::Vector3d center_theta_ = Eigen::Vector3d::Zero();
+  bool have_center_ = false;
+  Eigen::VectorXd point_a_;
+  Eigen::Vector3d point_theta_ = Eigen::Vector3d::Zero();
+  bool solved_ = false, ok_ = false, first_ok_ = false, jacobian_ready_ = false;
+  markers::MarkerMatrix positions_;
+  Eigen::MatrixXd jacobian_;
+};
+
+// r = 1000 wᵢ (mᵢ(x*(q)) − m̂ᵢ) over the visible fitted markers, mm.
+class MarkerCost final : public ceres::CostFunction {
+ public:
+  MarkerCost(FrameEvaluation* evaluation, std::vector<int> markers, std::vector<double> weights,
+             const markers::MarkerMatrix& targets, int num_muscles)
+      : evaluation_(evaluation), markers_(std::move(markers)), weights_(std::move(weights)),
+        targets_(targets) {
+    set_num_residuals(3 * static_cast<int>(markers_.size()));
+    mutable_parameter_block_sizes()->push_back(num_muscles);
+    mutable_parameter_block_sizes()->push_back(3);
+    n_ = num_muscles;
+  }
+
+  bool Evaluate(double const* const* parameters, double* residuals,
+                double** jacobians) const override {
+    const bool want_jacobian = jacobians != nullptr && (jacobians[0] || jacobians[1]);
+    evaluation_->EnsureAt(parameters[0], parameters[1], want_jacobian);
+    if (!evaluation_->ok()) return false;
+    const markers::MarkerMatrix& m = evaluation_->positions();
+    for (size_t r = 0; r < markers_.size(); ++r) {
+      const int i = markers_[r];
+      const double w = 1000.0 * weights_[r];
+      for (int c = 0; c < 3; ++c) residuals[3 * r + c] = w * (m(i, c) - targets_(i, c));
+    }
+    if (!want_jacobian) return true;
+    const Eigen::MatrixXd& j = evaluation_->jacobian();
+    using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+    const int rows = num_residuals();
+    for (size_t r = 0; r < markers_.size(); ++r) {
+      const int i = markers_[r];
+      const double w = 1000.0 * weights_[r];
+      if (jacobians[0])
+        Eigen::Map<RowMajor>(jacobians[0], rows, n_).middleRows<3>(3 * r) =
+            w * j.block(3 * i, 0, 3, n_);
+      if (jacobians[1])
+        Eigen::Map<RowMajor>(jacobians[1], rows, 3).middleRows<3>(3 * r) =
+            w * j.block(3 * i, n_, 3, 3);
+    }
+    return true;
+  }
+
+ private:
+  FrameEvaluation* evaluation_;
+  std::vector<int> markers_;
+  std::vector<double> weights_;
+  markers::MarkerMatrix targets_;
+  int n_ = 0;
+};
+
+void AddPrior(ceres::Problem* problem, double* block, const Eigen::VectorXd& scale,
+              const Eigen::VectorXd& center) {
+  if (scale.isZero()) return;
+  ceres::Matrix a = scale.asDiagonal();
+  ceres::Vector b = center;
+  problem->AddResidualBlock(new ceres::NormalPrior(a, b), nullptr, block);
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------
+
+ShardSolver::ShardSolver(const FaceModel& model, InverseOptions options)
+    : model_(model), options_(std::move(options)) {
+  std::string why;
+  if (!options_.IsValid(&why)) throw std::invalid_argument("InverseOptions: " + why);
+  if (!options_.marker_weights.empty() &&
+      options_.marker_weights.size() != static_cast<size_t>(model.num_markers()))
+    throw std::invalid_argument("InverseOptions: marker_weights has " +
+                                std::to_string(options_.marker_weights.size()) +
+                                " entries, the model " + std::to_string(model.num_markers()) +
+                                " markers");
+  impl_ = std::make_unique<Impl>(model, options_.newton);
+  const markers::MarkerSet& set = model.markers();
+  const markers::MarkerMatrix rest = set.Positions(model.mesh().rest_positions());
+  const bool head_frame = static_cast<int>(set.rigid_indices().size()) >= options_.head_pose.min_markers;
+  if (head_frame) {
+    rigid_reference_.resize(set.rigid_indices().size(), 3);
+    for (size_t k = 0; k < set.rigid_indices().size(); ++k)
+      rigid_reference_.row(k) = rest.row(set.rigid_indices()[k]);
+  }
+  for (int i = 0; i < set.size(); ++i) {
+    const double w = options_.marker_weights.empty() ? 1.0 : options_.marker_weights[i];
+    if (w > 0.0 && (options_.fit_rigid_markers || !set.marker(i).rigid)) fitted_.push_back(i);
+  }
+  state_ = RestState(model);
+}
+
+ShardSolver::~ShardSolver() = default;
+
+InverseState ShardSolver::RestState(const FaceModel& model) {
+  InverseState s;
+  s.activations = Eigen::VectorXd::Zero(model.num_muscles());
+  s.jaw = model.jaw_limits().rest;
+  s.x = model.mesh().rest_positions();
+  solve::QuasistaticSolver solver(model.assembler());
+  const solve::NewtonSummary summary = solver.Solve(s.activations, s.jaw, &s.x);
+  if (summary.status != solve::NewtonStatus::kConverged)
+    throw std::invalid_argument("RestState: no equilibrium at the rest pose: " + summary.message);
+  return s;
+}
+
+void ShardSolver::Reset(const InverseState& state) {
+  if (state.activations.size() != model_.num_muscles())
+    throw std::invalid_argument("InverseState: " + std::to_string(state.activations.size()) +
+                                " activations, the model has " +
+                                std::to_string(model_.num_muscles()) + " muscles");
+  if (!state.activations.allFinite() || !state.jaw.allFinite())
+    throw std::invalid_argument("InverseState: activations and jaw must be finite");
+  mesh::CheckPositions(model_.mesh(), state.x, "InverseState.x");
+  impl_->refresh = true;
+  state_.activations = state.activations.cwiseMax(0.0).cwiseMin(1.0);
+  state_.jaw = state.jaw.cwiseMax(model_.jaw_limits().lower).cwiseMin(model_.jaw_limits().upper);
+  state_.x = state.x;
+}
+
+MarkerResponse ShardSolver::Respond(const Eigen::VectorXd& activations, const Eigen::Vector3d& jaw,
+                                    mesh::NodeMatrix* x) {
+  model_.assembler().CheckInputs(*x, activations);
+  MarkerResponse out;
+  out.newton = impl_->solver.Solve(activations, jaw, x);
+  if (out.newton.status != solve::NewtonStatus::kConverged) return out;
+  const solve::Sensitivities s = impl_->solver.ComputeSensitivities(*x, activations, jaw);
+  if (!s.ok) return out;
+  const int n = model_.num_muscles();
+  Eigen::MatrixXd dx_dq(s.dx_da.rows(), n + 3);
+  dx_dq.leftCols(n) = s.dx_da;
+  dx_dq.rightCols<3>() = s.dx_dtheta;
+  out.positions = model_.markers().Positions(*x);
+  out.jacobian = model_.markers().ChainRule(*x, dx_dq);
+  out.approximate = s.approximate;
+  out.ok = out.positions.allFinite();
+  return out;
+}
+
+FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
+  const auto t0 = Clock::now();
+  const int num_markers = model_.num_markers();
+  if (observed.rows() != num_markers)
+    throw std::invalid_argument("frame has " + std::to_string(observed.rows()) +
+                                " markers, the model " + std::to_string(num_markers));
+  const int n = model_.num_muscles();
+  const JawLimits& limits = model_.jaw_limits();
+  FrameResult result;
+  result.frame = frame_counter_++;
+  result.activations = state_.activations;
+  result.jaw = state_.jaw;
+  auto finish = [&](FrameStatus status, std::string message) {
+    if (status != FrameStatus::kConverged) impl_->refresh = true;
+    result.status = status;
+    result.message = std::move(message);
+    result.seconds = Since(t0);
+    return result;
+  };
+  if (observed.array().isInf().any())
+    return finish(FrameStatus::kInvalidInput, "the frame holds an infinite coordinate");
+
+  // Head frame.
+  MarkerFrame targets = observed;
+  if (rigid_reference_.rows() > 0) {
+    const auto& rigid = model_.markers().rigid_indices();
+    markers::MarkerMatrix seen(rigid.size(), 3);
+    for (size_t k = 0; k < rigid.size(); ++k) seen.row(k) = observed.row(rigid[k]);
+    const markers::HeadPose pose = markers::EstimateHeadPose(rigid_reference_, seen, options_.head_pose);
+    if (pose.status != markers::HeadPoseStatus::kOk)
+      return finish(FrameStatus::kInsufficientMarkers,
+                    std::string("head pose: ") + markers::HeadPoseStatusName(pose.status) + " (" +
+                        std::to_string(pose.markers_used) + " rigid markers visible)");
+    result.head_pose = pose.capture_from_model.ToMatrix();
+    targets = markers::ToModelFrame(pose.capture_from_model, observed);
+  }
+  std::vector<int> visible;
+  std::vector<double> weights;
+  for (int i : fitted_) {
+    if (!targets.row(i).allFinite()) continue;
+    visible.push_back(i);
+    weights.push_back(options_.marker_weights.empty() ? 1.0 : options_.marker_weights[i]);
+  }
+  result.visible_markers = static_cast<int>(visible.size());
+  if (result.visible_markers < options_.min_visible_markers)
+    return finish(FrameStatus::kInsufficientMarkers,
+                  std::to_string(visible.size()) + " visible markers, need " +
+                      std::to_string(options_.min_visible_markers));
+
+  // The problem over q = (a, θ), starting at the last good state.
+  Eigen::VectorXd a = state_.activations;
+  Eigen::Vector3d theta = state_.jaw;
+  // Which sensitivities this frame may start from.
+  switch (options_.jacobian_policy) {
+    case JacobianPolicy::kExact:
+    case JacobianPolicy::kOncePerFrame:
+      impl_->refresh = true;
+      break;
+    case JacobianPolicy::kReuseAcrossFrames:
+      if (impl_->dx_dq_age >= options_.max_jacobian_age_frames) impl_->refresh = true;
+      break;
+  }
+  if (impl_->refresh) {
+    impl_->dx_dq.resize(0, 0);
+    impl_->dx_dq_age = 0;
+    impl_->refresh = false;
+  }
+  FrameEvaluation evaluation(model_, &impl_->solver, options_.jacobian_policy,
+                             options_.predict_equilibrium, &impl_->dx_dq, a.data(), theta.data(),
+                             state_.x);
+  ceres::Problem::Options problem_options;
+  problem_options.evaluation_callback = &evaluation;
+  ceres::Problem problem(problem_options);
+  problem.AddParameterBlock(a.data(), n);
+  problem.AddParameterBlock(theta.data(), 3);
+  for (int i = 0; i < n; ++i) {
+    problem.SetParameterLowerBound(a.data(), i, 0.0);
+    problem.SetParameterUpperBound(a.data(), i, 1.0);
+  }
+  for (int k = 0; k < 3; ++k) {
+    problem.SetParameterLowerBound(theta.data(), k, limits.lower(k));
+    problem.SetParameterUpperBound(theta.data(), k, limits.upper(k));
+  }
+  problem.AddResidualBlock(new MarkerCost(&evaluation, visible, weights, targets, n), nullptr,
+                           a.data(), theta.data());
+  const Eigen::Vector3d lever(options_.jaw_lever_mm, 1000.0, 1000.0);
+  AddPrior(&problem, a.data(),
+           Eigen::VectorXd::Constant(n, std::sqrt(options_.temporal_activation_weight)),
+           state_.activations);
+  AddPrior(&problem, a.data(), Eigen::VectorXd::Constant(n, std::sqrt(options_.small_activation_weight)),
+           Eigen::VectorXd::Zero(n));
+  AddPrior(&problem, theta.data(), std::sqrt(options_.temporal_jaw_weight) * lever, state_.jaw);
+  AddPrior(&problem, theta.data(), std::sqrt(options_.jaw_prior_weight) * lever, limits.rest);
+
+  ceres::Solver::Options so;
+  so.minimizer_type = ceres::TRUST_REGION;
+  so.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
+  so.linear_solver_type = ceres::DENSE_QR;
+  so.max_num_iterations = options_.max_lm_iterations;
+  so.function_tolerance = options_.function_tolerance;
+  so.gradient_tolerance = options_.gradient_tolerance;
+  so.parameter_tolerance = options_.parameter_tolerance;
+  so.initial_trust_region_radius = options_.initial_trust_region_radius;
+  so.logging_type = ceres::SILENT;
+  so.minimizer_progress_to_stdout = false;
+  so.num_threads = 1;
+  // Ceres' projected line search for bound-constrained problems evaluates
+  // gradients (= sensitivity solves) along the step; the box projection of
+  // the trust-region step is enough here.
+  so.max_num_line_search_step_size_iterations = 0;
+  ceres::Solver::Summary summary;
+  ceres::Solve(so, &problem, &summary);
+
+  result.lm_iterations = summary.num_successful_steps + summary.num_unsuccessful_steps;
+  ++impl_->dx_dq_age;
+  // A frame that struggled (or failed below) refreshes the sensitivities next time.
+  if (result.lm_iterations > options_.refresh_after_lm_iterations) impl_->refresh = true;
+  result.sensitivities_approximate = evaluation.approximate;
+  auto copy_counts = [&]() {
+    result.newton_iterations = evaluation.newton_iterations;
+    result.equilibrium_solves = evaluation.equilibrium_solves;
+    result.sensitivity_solves = evaluation.sensitivity_solves;
+    result.factorizations = evaluation.factorizations;
+    result.equilibrium_seconds = evaluation.equilibrium_seconds;
+    result.sensitivity_seconds = evaluation.sensitivity_seconds;
+  };
+  if (!evaluation.first_ok() || !evaluation.have_center()) {
+    copy_counts();
+    return finish(FrameStatus::kFailedEquilibrium,
+                  "no equilibrium at the frame's start point: " + summary.message);
+  }
+  // The final point is normally the last evaluated one or the last accepted
+  // iterate; re-solve only if Ceres reports another one.
+  const mesh::NodeMatrix* solved = evaluation.SolvedAt(a, theta);
+  mesh::NodeMatrix x = solved ? *solved : evaluation.x_center();
+  if (!solved) {
+    const auto t1 = Clock::now();
+    const solve::NewtonSummary s = impl_->solver.Solve(a, theta, &x);
+    evaluation.equilibrium_seconds += Since(t1);
+    ++evaluation.equilibrium_solves;
+    evaluation.newton_iterations += s.iterations;
+    evaluation.factorizations += s.factorizations;
+    if (s.status != solve::NewtonStatus::kConverged) {
+      copy_counts();
+      return finish(FrameStatus::kFailedEquilibrium, "no equilibrium at the LM solution: " + s.message);
+    }
+  }
+  copy_counts();
+  result.activations = a;
+  result.jaw = theta;
+  result.cost = summary.final_cost;
+  const markers::MarkerMatrix m = model_.markers().Positions(x);
+  double sum = 0.0, worst = 0.0;
+  for (int i : visible) {
+    const double e = 1000.0 * (m.row(i) - targets.row(i)).norm();
+    sum += e * e;
+    worst = std::max(worst, e);
+  }
+  result.marker_rms_mm = std::sqrt(sum / visible.size());
+  result.marker_max_mm = worst;
+  if (summary.termination_type != ceres::CONVERGENCE)
+    return finish(FrameStatus::kNotConverged,
+                  std::string(ceres::TerminationTypeToString(summary.termination_type)) + ": " +
+                      summary.message);
+  if (!(result.marker_rms_mm <= options_.max_marker_rms_mm))
+    return finish(FrameStatus::kNotConverged,
+                  "marker RMS " + std::to_string(result.marker_rms_mm) + " mm exceeds " +
+                      std::to_string(options_.max_marker_rms_mm) + " mm");
+  state_.activations = a;
+  state_.jaw = theta;
+  state_.x = std::move(x);
+  return finish(FrameStatus::kConverged, summary.message);
+}
+
+InverseState ShardSolver::Run(const std::vector<MarkerFrame>& frames,
+                              const std::optional<InverseState>& warm_start,
+                              const std::function<bool(const FrameResult&)>& on_frame) {
+  for (size_t f = 0; f < frames.size(); ++f)
+    if (frames[f].rows() != model_.num_markers())
+      throw std::invalid_argument("frame " + std::to_string(f) + " has " +
+                                  std::to_string(frames[f].rows()) + " markers, the model " +
+                                  std::to_string(model_.num_markers()));
+  Reset(warm_start ? *warm_start : RestState(model_));
+  frame_counter_ = 0;
+  for (const MarkerFrame& frame : frames) {
+    const FrameResult result = SolveFrame(frame);
+    if (on_frame && !on_frame(result)) break;
+  }
+  return state_;
+}
+
+}  // namespace physeme::inverse

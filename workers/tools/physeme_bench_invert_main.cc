@@ -1,0 +1,399 @@
+// physeme-bench-invert: seconds per frame of the per-frame inverse solve.
+//
+//   physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] [--muscles M]
+//                        [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C]
+//                        [--no-predict] [--output table|json]
+//
+// For each face-like shell (default 10000 tets; M muscle bands tiling its outer
+// two thirds, 96 markers on a grid 2 mm off the skin) or the model bundle at
+// PATH (its own markers): a speech-like sequence of F frames at 120 Hz
+// (smooth random activation curves — sums of a few sinusoids at 1–6 Hz — and
+// jaw opening/slides) is forward-simulated on the SAME mesh (this measures
+// speed, not accuracy: see inverse_test for recovery without inverse crime),
+// σ = S mm Gaussian noise is added per axis, and the sequence is inverted
+// warm-started frame to frame, once per Jacobian policy (inverse::JacobianPolicy:
+// exact, once per frame, reused across frames). Reported per row:
+// marker_rms_mm (RMS over frames and markers of the 3-D error), median and
+// p90 seconds per frame, factor_s (one numeric CHOLMOD factorization of K
+// at a mid-sequence state), frame_over_factor = median / factor_s, mean LM and
+// Newton iterations per frame, cold_median_frame_s (C frames each started
+// from the rest state instead of the previous frame), peak_mem_mb (peak RSS).
+// With --output json, stdout holds exactly {"rows": [...]}; progress on stderr.
+#include <sys/resource.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <exception>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "physeme/inverse/face_model.h"
+#include "physeme/inverse/shard_solver.h"
+#include "physeme/mesh/generators.h"
+#include "physeme/model/bundle.h"
+#include "physeme/solve/newton.h"
+#include "physeme/solve/sparse_cholesky.h"
+
+namespace {
+
+namespace inverse = physeme::inverse;
+namespace mesh = physeme::mesh;
+namespace markers = physeme::markers;
+namespace solve = physeme::solve;
+namespace fem = physeme::fem;
+
+double PeakMemoryMb() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  return usage.ru_maxrss / 1024.0;
+}
+
+struct Config {
+  std::vector<int> sizes;
+  std::string bundle;
+  int frames = 120;
+  int muscles = 8;
+  double noise_mm = 0.5;
+  std::string jacobian = "all";
+  int cold_frames = 5;
+  bool predict = true;
+  bool json = false;
+};
+
+struct Row {
+  std::string model;
+  std::string jacobian;
+  int tets = 0;
+  int frames = 0;
+  int muscles = 0;
+  int markers = 0;
+  double noise_mm = 0;
+  double marker_rms_mm = 0;
+  double median_frame_s = 0;
+  double p90_frame_s = 0;
+  double factor_s = 0;
+  double frame_over_factor = 0;
+  double lm_iters = 0;
+  double newton_iters = 0;
+  double sensitivity_solves = 0;
+  double factorizations = 0;
+  int converged = 0;
+  double cold_median_frame_s = 0;
+  double peak_mem_mb = 0;
+  double equilibrium_s = 0;   // Mean per warm frame: Newton solves.
+  double sensitivity_s = 0;   // Mean per warm frame: dx/dq.
+};
+
+inverse::FaceModel ShellModel(int target_tets, int num_muscles) {
+  mesh::FaceShellOptions shell;
+  shell.target_tets = target_tets;
+  shell.num_muscles = num_muscles;
+  shell.muscle_band_fraction = 1.0 / num_muscles;
+  mesh::TetMesh m = mesh::TetMesh::Create(mesh::MakeFaceShell(shell));
+  // 12 × 8 markers 2 mm off the outer skin.
+  const Eigen::Vector3d& ax = shell.semi_axes;
+  const double t = shell.thickness;
+  markers::MarkerMatrix points(96, 3);
+  for (int j = 0, i = 0; j < 8; ++j)
+    for (int k = 0; k < 12; ++k, ++i) {
+      const double u = 1.0 * (2.0 * (k + 0.5) / 12 - 1.0), v = 0.6 * (2.0 * (j + 0.5) / 8 - 1.0);
+      const Eigen::Vector3d p(ax.x() * std::cos(v) * std::sin(u), ax.y() * std::sin(v),
+                              ax.z() * std::cos(v) * std::cos(u));
+      const Eigen::Vector3d n = p.cwiseQuotient(ax.cwiseProduct(ax)).normalized();
+      points.row(i) = (p + (t + 0.002) * n).transpose();
+    }
+  std::vector<markers::EmbeddedMarker> embedded =
+      markers::EmbedPoints(m.rest_positions(), m.surface_triangles(), points);
+  fem::Materials materials;
+  materials.muscles.resize(num_muscles);
+  for (auto& f : materials.muscles) f.sigma_max = 1.5e5;
+  fem::JawFrame jaw;
+  jaw.tmj_point = Eigen::Vector3d(0.0, 0.02, -0.03);
+  jaw.tmj_axis = Eigen::Vector3d::UnitX();
+  jaw.slide_direction = Eigen::Vector3d::UnitZ();
+  jaw.condyle_distance = 0.1;
+  inverse::JawLimits limits;
+  limits.lower = Eigen::Vector3d(-0.02, -0.002, -0.002);
+  limits.upper = Eigen::Vector3d(0.15, 0.004, 0.004);
+  return inverse::FaceModel(std::move(m), materials, jaw, limits, std::move(embedded));
+}
+
+// Smooth random curves at 120 Hz: a(t) ∈ [0.02, 0.5], opening ∈ [0, 0.08] rad.
+void MakeSequence(int frames, int muscles, const inverse::JawLimits& limits,
+                  std::vector<Eigen::VectorXd>* a, std::vector<Eigen::Vector3d>* theta) {
+  std::mt19937 rng(42);
+  std::uniform_real_distribution<double> freq(1.0, 6.0), phase(0.0, 2 * M_PI);
+  auto curve = [&]() {
+    std::vector<std::pair<double, double>> terms;
+    for (int k = 0; k < 3; ++k) terms.emplace_back(freq(rng), phase(rng));
+    return terms;
+  };
+  std::vector<std::vector<std::pair<double, double>>> curves;
+  for (int i = 0; i < muscles + 3; ++i) curves.push_back(curve());
+  auto value = [&](int i, double t) {  // In [0, 1].
+    double s = 0;
+    for (const auto& [f, p] : curves[i]) s += std::sin(2 * M_PI * f * t + p);
+    return 0.5 + s / 6.0;
+  };
+  for (int f = 0; f < frames; ++f) {
+    const double t = f / 120.0;
+    Eigen::VectorXd af(muscles);
+    for (int i = 0; i < muscles; ++i) af(i) = 0.02 + 0.48 * value(i, t);
+    a->push_back(af);
+    Eigen::Vector3d th(0.08 * value(muscles, t), 0.001 * (2 * value(muscles + 1, t) - 1),
+                       0.001 * (2 * value(muscles + 2, t) - 1));
+    theta->push_back(th.cwiseMax(limits.lower).cwiseMin(limits.upper));
+  }
+}
+
+double Percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const double pos = q * (v.size() - 1);
+  const size_t lo = static_cast<size_t>(std::floor(pos)), hi = std::min(v.size() - 1, lo + 1);
+  return v[lo] + (pos - lo) * (v[hi] - v[lo]);
+}
+
+std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& name, const Config& cfg) {
+  const int n = model.num_muscles();
+  std::vector<Eigen::VectorXd> a;
+  std::vector<Eigen::Vector3d> theta;
+  MakeSequence(cfg.frames, n, model.jaw_limits(), &a, &theta);
+  std::fprintf(stderr, "[%s: %d tets, %d muscles, %d markers] forward-simulating %d frames\n",
+               name.c_str(), model.mesh().num_tets(), n, model.num_markers(), cfg.frames);
+  std::vector<inverse::MarkerFrame> frames;
+  mesh::NodeMatrix x = inverse::ShardSolver::RestState(model).x;
+  mesh::NodeMatrix x_mid;
+  {
+    solve::QuasistaticSolver forward(model.assembler(), inverse::InverseOptions::DefaultNewton());
+    std::mt19937 rng(7);
+    std::normal_distribution<double> noise(0.0, cfg.noise_mm * 1e-3);
+    for (int f = 0; f < cfg.frames; ++f) {
+      const solve::NewtonSummary s = forward.Solve(a[f], theta[f], &x);
+      if (s.status != solve::NewtonStatus::kConverged)
+        std::fprintf(stderr, "warning: forward frame %d: %s\n", f, s.message.c_str());
+      inverse::MarkerFrame m = model.markers().Positions(x);
+      for (Eigen::Index i = 0; i < m.size(); ++i) m.data()[i] += noise(rng);
+      frames.push_back(m);
+      if (f == cfg.frames / 2) x_mid = x;
+    }
+  }
+  // One factorization of K at a mid-sequence state.
+  double factor_s = 0;
+  {
+    fem::StiffnessMatrix k = model.assembler().MakeStiffness();
+    Eigen::VectorXd forces;
+    model.assembler().Evaluate(x_mid, a[cfg.frames / 2], physeme::material::HessianKind::kProjected,
+                               &forces, &k);
+    solve::SparseCholesky chol;
+    chol.Analyze(k);
+    std::vector<double> times;
+    for (int r = 0; r < 3; ++r) {
+      chol.Factorize(k);
+      times.push_back(chol.factorize_seconds());
+    }
+    factor_s = Percentile(times, 0.5);
+  }
+  std::vector<inverse::JacobianPolicy> policies;
+  if (cfg.jacobian == "exact" || cfg.jacobian == "all") policies.push_back(inverse::JacobianPolicy::kExact);
+  if (cfg.jacobian == "once" || cfg.jacobian == "all") policies.push_back(inverse::JacobianPolicy::kOncePerFrame);
+  if (cfg.jacobian == "reuse" || cfg.jacobian == "all")
+    policies.push_back(inverse::JacobianPolicy::kReuseAcrossFrames);
+  std::vector<Row> rows;
+  for (inverse::JacobianPolicy policy : policies) {
+    const char* policy_name = policy == inverse::JacobianPolicy::kExact          ? "exact"
+                              : policy == inverse::JacobianPolicy::kOncePerFrame ? "once_per_frame"
+                                                                                 : "reuse_across_frames";
+    inverse::InverseOptions options;
+    options.jacobian_policy = policy;
+    options.predict_equilibrium = cfg.predict;
+    Row row;
+    row.model = name;
+    row.jacobian = policy_name;
+    row.tets = model.mesh().num_tets();
+    row.frames = cfg.frames;
+    row.muscles = n;
+    row.markers = model.num_markers();
+    row.noise_mm = cfg.noise_mm;
+    row.factor_s = factor_s;
+    std::vector<double> seconds;
+    double sq = 0;
+    long visible = 0;
+    long lm = 0, newton = 0, sens = 0, factors = 0;
+    inverse::ShardSolver solver(model, options);
+    solver.Run(frames, std::nullopt, [&](const inverse::FrameResult& r) {
+      // Frame 0 starts from rest (a cold start): keep it out of the warm statistics.
+      if (r.frame > 0) {
+        seconds.push_back(r.seconds);
+        row.equilibrium_s += r.equilibrium_seconds / (cfg.frames - 1);
+        row.sensitivity_s += r.sensitivity_seconds / (cfg.frames - 1);
+      }
+      if (r.status == inverse::FrameStatus::kConverged) ++row.converged;
+      sq += r.marker_rms_mm * r.marker_rms_mm * r.visible_markers;
+      visible += r.visible_markers;
+      lm += r.lm_iterations;
+      newton += r.newton_iterations;
+      sens += r.sensitivity_solves;
+      factors += r.factorizations;
+      if (r.frame % 10 == 0)
+        std::fprintf(stderr, "  [%s] frame %d: %s, %.3f s, RMS %.3f mm, %d LM, %d Newton\n",
+                     policy_name, r.frame, inverse::FrameStatusName(r.status), r.seconds,
+                     r.marker_rms_mm, r.lm_iterations, r.newton_iterations);
+      return true;
+    });
+    row.marker_rms_mm = std::sqrt(sq / std::max(1L, visible));
+    row.median_frame_s = Percentile(seconds, 0.5);
+    row.p90_frame_s = Percentile(seconds, 0.9);
+    row.frame_over_factor = row.median_frame_s / factor_s;
+    row.lm_iters = static_cast<double>(lm) / cfg.frames;
+    row.newton_iters = static_cast<double>(newton) / cfg.frames;
+    row.sensitivity_solves = static_cast<double>(sens) / cfg.frames;
+    row.factorizations = static_cast<double>(factors) / cfg.frames;
+    // Cold: every frame from the rest state.
+    std::vector<double> cold;
+    const inverse::InverseState rest = inverse::ShardSolver::RestState(model);
+    for (int c = 0; c < cfg.cold_frames && c < cfg.frames; ++c) {
+      solver.Reset(rest);
+      const int f = (c + 1) * cfg.frames / (cfg.cold_frames + 1);
+      cold.push_back(solver.SolveFrame(frames[f]).seconds);
+    }
+    row.cold_median_frame_s = Percentile(cold, 0.5);
+    row.peak_mem_mb = PeakMemoryMb();
+    rows.push_back(row);
+  }
+  return rows;
+}
+
+void PrintTable(const std::vector<Row>& rows) {
+  std::printf("%-10s %-15s %7s %6s %4s %5s %8s %9s %9s %9s %8s %7s %7s %7s %7s %6s %9s %8s %7s %7s\n",
+              "model", "jacobian", "tets", "frames", "mus", "noise", "rms_mm", "median_s", "p90_s",
+              "factor_s", "frm/fac", "lm", "newton", "sens", "factors", "conv", "cold_s", "peak_MB",
+              "eq_s", "sens_s");
+  for (const Row& r : rows)
+    std::printf("%-10s %-15s %7d %6d %4d %5.2f %8.3f %9.4f %9.4f %9.4f %8.2f %7.2f %7.2f %7.2f %7.2f %6d %9.4f %8.0f %7.4f %7.4f\n",
+                r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.noise_mm,
+                r.marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s, r.frame_over_factor,
+                r.lm_iters, r.newton_iters, r.sensitivity_solves, r.factorizations, r.converged,
+                r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s);
+}
+
+void PrintJson(const std::vector<Row>& rows) {
+  std::printf("{\"rows\":[");
+  for (size_t i = 0; i < rows.size(); ++i) {
+    const Row& r = rows[i];
+    std::printf(
+        "%s{\"model\":\"%s\",\"jacobian\":\"%s\",\"tets\":%d,\"frames\":%d,\"muscles\":%d,"
+        "\"markers\":%d,\"noise_mm\":%.6g,\"marker_rms_mm\":%.6g,\"median_frame_s\":%.6g,"
+        "\"p90_frame_s\":%.6g,\"factor_s\":%.6g,\"frame_over_factor\":%.6g,\"lm_iters\":%.6g,"
+        "\"newton_iters\":%.6g,\"sensitivity_solves\":%.6g,\"factorizations\":%.6g,"
+        "\"converged\":%d,\"cold_median_frame_s\":%.6g,\"peak_mem_mb\":%.6g,"
+        "\"equilibrium_s\":%.6g,\"sensitivity_s\":%.6g}",
+        i ? "," : "", r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.markers,
+        r.noise_mm, r.marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s,
+        r.frame_over_factor, r.lm_iters, r.newton_iters, r.sensitivity_solves, r.factorizations,
+        r.converged, r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s);
+  }
+  std::printf("]}\n");
+}
+
+int Usage() {
+  std::fprintf(stderr,
+               "usage: physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] "
+               "[--muscles M] [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C] "
+               "[--no-predict] [--output table|json]\n");
+  return 2;
+}
+
+bool ParseInt(const char* s, long lo, long hi, long* out) {
+  char* end = nullptr;
+  const long v = std::strtol(s, &end, 10);
+  if (*s == '\0' || *end != '\0' || v < lo || v > hi) return false;
+  *out = v;
+  return true;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Config cfg;
+  for (int i = 1; i < argc; ++i) {
+    const std::string arg = argv[i];
+    const bool has_value = i + 1 < argc;
+    long v = 0;
+    if (arg == "--tets" && has_value) {
+      if (!ParseInt(argv[++i], 48, 20000000, &v)) {
+        std::fprintf(stderr, "error: --tets needs an integer in [48, 2e7], got '%s'\n", argv[i]);
+        return 2;
+      }
+      cfg.sizes.push_back(static_cast<int>(v));
+    } else if (arg == "--frames" && has_value) {
+      if (!ParseInt(argv[++i], 2, 1000000, &v)) {
+        std::fprintf(stderr, "error: --frames needs an integer ≥ 2, got '%s'\n", argv[i]);
+        return 2;
+      }
+      cfg.frames = static_cast<int>(v);
+    } else if (arg == "--muscles" && has_value) {
+      if (!ParseInt(argv[++i], 1, 64, &v)) {
+        std::fprintf(stderr, "error: --muscles needs an integer in [1, 64], got '%s'\n", argv[i]);
+        return 2;
+      }
+      cfg.muscles = static_cast<int>(v);
+    } else if (arg == "--cold-frames" && has_value) {
+      if (!ParseInt(argv[++i], 0, 1000, &v)) {
+        std::fprintf(stderr, "error: --cold-frames needs an integer in [0, 1000]\n");
+        return 2;
+      }
+      cfg.cold_frames = static_cast<int>(v);
+    } else if (arg == "--noise-mm" && has_value) {
+      char* end = nullptr;
+      cfg.noise_mm = std::strtod(argv[++i], &end);
+      if (*end != '\0' || !(cfg.noise_mm >= 0.0 && cfg.noise_mm < 100.0)) {
+        std::fprintf(stderr, "error: --noise-mm needs a number in [0, 100), got '%s'\n", argv[i]);
+        return 2;
+      }
+    } else if (arg == "--no-predict") {
+      cfg.predict = false;
+    } else if (arg == "--bundle" && has_value) {
+      cfg.bundle = argv[++i];
+    } else if (arg == "--jacobian" && has_value) {
+      cfg.jacobian = argv[++i];
+      if (cfg.jacobian != "exact" && cfg.jacobian != "once" && cfg.jacobian != "reuse" &&
+          cfg.jacobian != "all")
+        return Usage();
+    } else if (arg == "--output" && has_value) {
+      const std::string o = argv[++i];
+      if (o != "json" && o != "table") return Usage();
+      cfg.json = o == "json";
+    } else if (arg == "--help" || arg == "-h") {
+      Usage();
+      return 0;
+    } else {
+      return Usage();
+    }
+  }
+  if (cfg.sizes.empty() && cfg.bundle.empty()) cfg.sizes = {10000};
+  std::vector<Row> rows;
+  try {
+    if (!cfg.bundle.empty()) {
+      const physeme::model::LoadedBundle loaded = physeme::model::ReadBundle(cfg.bundle);
+      const inverse::FaceModel model = inverse::FaceModel::FromBundle(loaded.bundle);
+      for (Row& r : Measure(model, "bundle", cfg)) rows.push_back(r);
+    }
+    for (int n : cfg.sizes) {
+      const inverse::FaceModel model = ShellModel(n, cfg.muscles);
+      for (Row& r : Measure(model, "shell", cfg)) rows.push_back(r);
+    }
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "error: %s\n", e.what());
+    return 1;
+  }
+  if (cfg.json) {
+    PrintJson(rows);
+  } else {
+    PrintTable(rows);
+  }
+  return 0;
+}
