@@ -9,7 +9,19 @@ from typing import Annotated
 import typer
 
 from physeme import __version__
-from physeme.cli import align, bench, capture, demo, jobs, model, physemes, serve, token, worker
+from physeme.cli import (
+    align,
+    bench,
+    capture,
+    demo,
+    jobs,
+    model,
+    physemes,
+    run,
+    serve,
+    token,
+    worker,
+)
 from physeme.cli.common import err_console
 from physeme.errors import PhysemeError
 
@@ -39,6 +51,9 @@ app.add_typer(bench.app, name="bench")
 app.add_typer(align.app)
 # One command, `physeme serve` (unnamed, like align).
 app.add_typer(serve.app)
+# One command, `physeme run JOB_ID` (unnamed, like serve); and `physeme runner serve`.
+app.add_typer(run.app)
+app.add_typer(run.runner_app, name="runner")
 
 
 def _version_callback(value: bool) -> None:

@@ -266,6 +266,10 @@ class WorkerProcess:
         if self.settings.threads:
             args += ["--threads", str(self.settings.threads)]
         args += self.extra_args
+        env = os.environ.copy()
+        # OpenBLAS threads (CHOLMOD's BLAS) fight the worker's TBB threads for the same
+        # cores; the worker parallelises with TBB, so BLAS stays single-threaded.
+        env.setdefault("OPENBLAS_NUM_THREADS", "1")
         try:
             popen = subprocess.Popen(
                 args,
@@ -273,7 +277,7 @@ class WorkerProcess:
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 bufsize=0,
-                env=os.environ.copy(),
+                env=env,
             )
         except OSError as err:
             raise WorkerStartError(f"cannot start {self._binary}: {err}") from err
