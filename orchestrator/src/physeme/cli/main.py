@@ -14,6 +14,7 @@ from physeme.cli import (
     bench,
     capture,
     demo,
+    invert,
     jobs,
     model,
     physemes,
@@ -53,6 +54,7 @@ app.add_typer(align.app)
 app.add_typer(serve.app)
 # One command, `physeme run JOB_ID` (unnamed, like serve); and `physeme runner serve`.
 app.add_typer(run.app)
+app.add_typer(invert.app)
 app.add_typer(run.runner_app, name="runner")
 
 

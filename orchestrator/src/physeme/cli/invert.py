@@ -1,0 +1,67 @@
+"""``physeme invert CAPTURE --model BUNDLE``: solve a capture on this machine."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from physeme.cli.common import OutputFormat, console, err_console, print_json
+
+app = typer.Typer(help="Solve a capture for muscle activations and jaw pose on this machine.")
+
+
+@app.command("invert")
+def invert_command(
+    capture: Annotated[Path, typer.Argument(help="Marker file (C3D, TRC or CSV).")],
+    model: Annotated[Path, typer.Option(help="Model bundle whose marker names the capture uses.")],
+    out: Annotated[
+        Path | None, typer.Option(help="Output directory (default: CAPTURE.inverse/).")
+    ] = None,
+    max_lm_iterations: Annotated[
+        int, typer.Option(min=1, max=200, help="LM iterations per frame.")
+    ] = 20,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """Solve every frame of CAPTURE for the activations of MODEL's muscles and its jaw
+    (warm-started frame to frame, one worker, no cluster): writes results.npz,
+    results.json and activations.png (activation curves, jaw, marker residual)."""
+    from physeme.jobs.local import invert_capture
+
+    destination = out or capture.with_suffix(".inverse")
+    with Progress(
+        TextColumn("inverting"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+    ) as bar:
+        task = bar.add_task("frames", total=None)
+        result = invert_capture(
+            capture,
+            model,
+            destination,
+            {"max_lm_iterations": max_lm_iterations},
+            progress=lambda done, total: bar.update(task, completed=done, total=total),
+        )
+    summary = {
+        "frames": result.frames,
+        "converged": result.converged,
+        "marker_rms_mm_median": float(np.nanmedian(result.marker_rms_mm)),
+        "median_frame_s": float(np.median(result.seconds_per_frame)),
+        "results": str(result.results_path),
+        "plot": str(result.plot_path),
+    }
+    if output is OutputFormat.json:
+        print_json(summary)
+        return
+    console.print(
+        f"{result.converged}/{result.frames} frames converged; marker RMS median "
+        f"{summary['marker_rms_mm_median']:.3f} mm; {summary['median_frame_s']:.2f} s per frame; "
+        f"results {result.results_path}, plot {result.plot_path}"
+    )
