@@ -12,7 +12,14 @@ from physeme.capture.axes import AxisMap
 from physeme.capture.errors import CaptureError
 from physeme.capture.readers import read_markers
 from physeme.capture.summary import summarize
-from physeme.cli.common import OutputFormat, console, err_console, print_json
+from physeme.cli.common import (
+    OutputFormat,
+    StoreUrl,
+    console,
+    err_console,
+    open_store,
+    print_json,
+)
 
 app = typer.Typer(help="Inspect motion-capture takes (C3D, TRC, CSV) and generate speech captures.")
 
@@ -135,3 +142,74 @@ def generate_command(
     frames = sum(t.frames for t in takes)
     failed = sum(t.failed_frames for t in takes)
     console.print(f"wrote {len(takes)} takes ({frames} frames, {failed} not converged) to {out}")
+
+
+@app.command("import")
+def import_command(
+    files: Annotated[
+        list[Path], typer.Argument(help="Marker files of one session (C3D, TRC, CSV).")
+    ],
+    name: Annotated[
+        str | None, typer.Option(help="Capture name (default: the first file's folder).")
+    ] = None,
+    store_url: StoreUrl = None,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """Import takes into the capture store: each file is read and checked (a bad file is
+    a one-line error and nothing is stored), its arrays written content-addressed under
+    the store's data folder, and the capture and its takes recorded in the database.
+    Importing the same files again returns the existing capture."""
+    import hashlib
+
+    from physeme.capture.arrays import write_take_arrays
+    from physeme.store import StoreSettings, make_session_factory
+    from physeme.store.catalog import TakeSpec, register_capture
+
+    takes = [(path, read_markers(path)) for path in files]  # all read before anything is stored
+    settings = StoreSettings()
+    engine = open_store(store_url)
+    array_dir = settings.data_dir / "takes"
+    specs = []
+    for path, take in takes:
+        stored = write_take_arrays(take, array_dir)
+        specs.append(
+            TakeSpec(
+                name=path.stem,
+                content_hash=stored.sha256,
+                path=str(stored.path),
+                frame_count=take.n_frames,
+                rate_hz=take.rate_hz,
+                marker_count=take.n_markers,
+            )
+        )
+    content_hash = hashlib.sha256("".join(s.content_hash for s in specs).encode()).hexdigest()
+    capture_name = name or files[0].resolve().parent.name
+    with make_session_factory(engine).begin() as session:
+        capture, created = register_capture(
+            session, name=capture_name, content_hash=content_hash, path=str(array_dir), takes=specs
+        )
+        result = {
+            "capture_id": capture.id,
+            "name": capture.name,
+            "created": created,
+            "takes": [
+                {
+                    "name": s.name,
+                    "frames": s.frame_count,
+                    "markers": s.marker_count,
+                    "sha256": s.content_hash,
+                }
+                for s in specs
+            ],
+        }
+    engine.dispose()
+    if output is OutputFormat.json:
+        print_json(result)
+        return
+    verb = "imported" if created else "already stored as"
+    console.print(
+        f"{verb} capture {result['capture_id']} ({capture_name}): {len(specs)} takes, "
+        f"{sum(s.frame_count for s in specs)} frames"
+    )

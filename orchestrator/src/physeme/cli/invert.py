@@ -21,6 +21,7 @@ def invert_command(
     out: Annotated[
         Path | None, typer.Option(help="Output directory (default: CAPTURE.inverse/).")
     ] = None,
+    stride: Annotated[int, typer.Option(min=1, help="Solve every N-th frame only.")] = 1,
     max_lm_iterations: Annotated[
         int, typer.Option(min=1, max=200, help="LM iterations per frame.")
     ] = 20,
@@ -48,6 +49,7 @@ def invert_command(
             destination,
             {"max_lm_iterations": max_lm_iterations},
             progress=lambda done, total: bar.update(task, completed=done, total=total),
+            stride=stride,
         )
     summary = {
         "frames": result.frames,

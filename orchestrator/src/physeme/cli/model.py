@@ -11,7 +11,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from physeme.cli.common import OutputFormat, console, print_json
+from physeme.cli.common import OutputFormat, StoreUrl, console, open_store, print_json
 from physeme.errors import PhysemeError
 from physeme.model.bundle import muscle_tet_centroids_mm, read_bundle
 from physeme.model.generate import (
@@ -131,3 +131,35 @@ def info_command(
     per_muscle = info.get("tets_per_muscle", {})
     if per_muscle:
         console.print("tets per muscle: " + ", ".join(f"{k} {v}" for k, v in per_muscle.items()))
+
+
+@app.command("register")
+def register_command(
+    bundle: Annotated[Path, typer.Argument(help="A model bundle directory (physeme-model build).")],
+    name: Annotated[
+        str | None, typer.Option(help="Model name (default: the folder's name).")
+    ] = None,
+    store_url: StoreUrl = None,
+) -> None:
+    """Record a built model bundle in the store so jobs can use it (by id or content hash).
+    The bundle is verified (manifest hash) first; registering it again is a no-op."""
+    from physeme.store import make_session_factory
+    from physeme.store.catalog import register_model
+
+    model = read_bundle(bundle)
+    engine = open_store(store_url)
+    with make_session_factory(engine).begin() as session:
+        row, created = register_model(
+            session,
+            name=name or bundle.resolve().name,
+            content_hash=model.sha256,
+            path=str(bundle.resolve()),
+            node_count=len(model.nodes_m),
+            element_count=len(model.tets),
+            muscle_count=len(model.muscle_names),
+            marker_count=len(model.marker_names),
+        )
+        model_id = row.id
+    engine.dispose()
+    verb = "registered" if created else "already registered as"
+    console.print(f"{verb} model {model_id} ({model.sha256[:12]}…, {len(model.tets)} tets)")

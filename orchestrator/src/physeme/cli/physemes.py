@@ -18,41 +18,19 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from physeme.cli.common import OutputFormat, console, err_console, print_json
+from physeme.cli.common import OutputFormat, StoreUrl, console, err_console, open_store, print_json
 
 if TYPE_CHECKING:
-    from sqlalchemy import Engine
-
     from physeme.store.models import PhysemeSet
 
 app = typer.Typer(help="Build (nightly), list and inspect the versioned physeme store.")
 
-StoreUrl = Annotated[
-    str | None,
-    typer.Option(
-        envvar="PHYSEME_STORE_URL",
-        show_envvar=True,
-        help="Database URL (default: the SQLite file in the physeme data folder).",
-        show_default=False,
-    ),
-]
 Output = Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")]
 
 
 @app.callback()
 def physemes() -> None:
     """Build (nightly), list and inspect the versioned physeme store."""
-
-
-def _engine(store_url: str | None) -> Engine:
-    from pydantic import SecretStr
-
-    from physeme.store import StoreSettings, make_engine, upgrade_to_head
-
-    settings = StoreSettings() if store_url is None else StoreSettings(url=SecretStr(store_url))
-    engine = make_engine(settings=settings)
-    upgrade_to_head(engine)
-    return engine
 
 
 @app.command("rebuild")
@@ -136,7 +114,7 @@ def rebuild_command(
         keep=keep,
         force=force,
     )
-    engine = _engine(store_url)
+    engine = open_store(store_url)
     try:
         sessions = make_session_factory(engine)
         with err_console.status("Reading inputs ...") as status:
@@ -213,7 +191,7 @@ def list_command(store_url: StoreUrl = None, output: Output = OutputFormat.table
     from physeme.store import make_session_factory
     from physeme.store.physemes import list_sets
 
-    engine = _engine(store_url)
+    engine = open_store(store_url)
     try:
         with make_session_factory(engine)() as session:
             sets = [_set_json(s) for s in list_sets(session)]
@@ -254,7 +232,7 @@ def show_command(
     from physeme.store import NotFoundError, make_session_factory
     from physeme.store.physemes import current_set, get_set_by_version, phone_statistics
 
-    engine = _engine(store_url)
+    engine = open_store(store_url)
     try:
         with make_session_factory(engine)() as session:
             if version is None:

@@ -18,7 +18,7 @@ from typing import Annotated, Any
 
 import typer
 
-from physeme.cli.common import OutputFormat, console, err_console, print_json
+from physeme.cli.common import OutputFormat, StoreUrl, console, err_console, open_store, print_json
 
 app = typer.Typer()
 """Holds the one command ``run``; the root app merges it with ``app.add_typer(run.app)``."""
@@ -36,16 +36,6 @@ class ExecutorKind(str, enum.Enum):
     ray = "ray"
 
 
-StoreUrl = Annotated[
-    str | None,
-    typer.Option(
-        envvar="PHYSEME_STORE_URL",
-        show_envvar=True,
-        help="Database URL: sqlite:///PATH or postgresql+psycopg://... "
-        "(default: the SQLite file in the physeme data folder).",
-        show_default=False,
-    ),
-]
 ExecutorOption = Annotated[
     ExecutorKind, typer.Option("--executor", help="local: worker processes here; ray: actors.")
 ]
@@ -65,15 +55,11 @@ RayAddressOption = Annotated[
 def _runner(
     store_url: str | None, executor: ExecutorKind, workers: int, ray_address: str | None
 ) -> Iterator[Any]:
-    from pydantic import SecretStr
-
     from physeme.jobs.executors import make_executor
     from physeme.jobs.runner import JobRunner
-    from physeme.store import StoreSettings, make_engine, make_session_factory, upgrade_to_head
+    from physeme.store import make_session_factory
 
-    settings = StoreSettings() if store_url is None else StoreSettings(url=SecretStr(store_url))
-    engine = make_engine(settings=settings)
-    upgrade_to_head(engine)
+    engine = open_store(store_url)
     with make_executor(executor.value, workers, ray_address=ray_address) as pool:
         yield JobRunner(make_session_factory(engine), pool)
     engine.dispose()

@@ -13,11 +13,9 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.table import Table
 
-from physeme.cli.common import OutputFormat, console, err_console, print_json
+from physeme.cli.common import OutputFormat, StoreUrl, console, err_console, open_store, print_json
 
 if TYPE_CHECKING:
-    from sqlalchemy import Engine
-
     from physeme.store import ApiToken
 
 # The store (SQLAlchemy, Alembic) is imported inside the commands, so that other
@@ -34,32 +32,12 @@ class Role(str, enum.Enum):
 
 app = typer.Typer(help="Create, list and revoke API tokens of the REST service (operator).")
 
-StoreUrl = Annotated[
-    str | None,
-    typer.Option(
-        envvar="PHYSEME_STORE_URL",
-        show_envvar=True,
-        help="Database URL (default: the SQLite file in the physeme data folder).",
-        show_default=False,
-    ),
-]
 Output = Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")]
 
 
 @app.callback()
 def token() -> None:
     """Create, list and revoke API tokens of the REST service (operator)."""
-
-
-def _engine(store_url: str | None) -> Engine:
-    from pydantic import SecretStr
-
-    from physeme.store import StoreSettings, make_engine, upgrade_to_head
-
-    settings = StoreSettings() if store_url is None else StoreSettings(url=SecretStr(store_url))
-    engine = make_engine(settings=settings)
-    upgrade_to_head(engine)
-    return engine
 
 
 def _as_dict(token: ApiToken) -> dict[str, object]:
@@ -90,7 +68,7 @@ def create_command(
         raise typer.BadParameter("must have 1 to 200 characters", param_hint="NAME")
     from physeme.store import TokenRole, create_token, make_session_factory
 
-    engine = _engine(store_url)
+    engine = open_store(store_url)
     try:
         with make_session_factory(engine).begin() as session:
             row, secret = create_token(session, name=name, role=TokenRole(role.value))
@@ -116,7 +94,7 @@ def list_command(
     """List tokens (ids, names, roles; the store keeps no secrets)."""
     from physeme.store import list_tokens, make_session_factory
 
-    engine = _engine(store_url)
+    engine = open_store(store_url)
     try:
         with make_session_factory(engine)() as session:
             rows = [_as_dict(t) for t in list_tokens(session, include_revoked=all_)]
@@ -148,7 +126,7 @@ def revoke_command(
     """Revoke a token: requests with it get 401 from then on (idempotent)."""
     from physeme.store import make_session_factory, revoke_token
 
-    engine = _engine(store_url)
+    engine = open_store(store_url)
     try:
         with make_session_factory(engine).begin() as session:
             described = _as_dict(revoke_token(session, token_id))

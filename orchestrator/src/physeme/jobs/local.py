@@ -71,10 +71,15 @@ def invert_capture(
     out: Path,
     settings: dict[str, object] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    stride: int = 1,
 ) -> InverseRun:
-    """Solves every frame of ``capture`` for activations and jaw on ``model``."""
+    """Solves every ``stride``-th frame of ``capture`` for activations and jaw on ``model``
+    (stride > 1 for a quick look at a long take: each solved frame warm-starts from the
+    previous solved one)."""
+    if stride < 1:
+        raise ValueError("stride must be >= 1")
     bundle = read_bundle(model)
-    markers = markers_in_model_order(capture, bundle.marker_names)
+    markers = markers_in_model_order(capture, bundle.marker_names)[::stride]
     frames = len(markers)
     task = ShardTask(
         job_id=0,
