@@ -237,19 +237,33 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
   BuildSummary& info = summary ? *summary : local;
   info = BuildSummary{};
 
-  // --- TetGen, once or twice ------------------------------------------------
+  // --- TetGen, up to three runs to hit "about N tets" -------------------------
+  // Quality refinement makes tets ~4× smaller than the volume bound on
+  // average, and thin regions set a floor the bound cannot go below, so the
+  // count is not ∝ 1/bound: after a first guess, fit N = C·bound^(−p) through
+  // the runs made (p = 1 until two runs exist) and aim again; stop within ±15%.
   const double volume = SignedVolume(spec.surface);
   const std::vector<int> order = InputOrder(static_cast<int>(spec.surface.vertices.rows()), options.seed);
-  double max_volume = 1.1 * volume / options.target_tets;
+  double max_volume = 4.0 * volume / options.target_tets;
   std::string switches = TetGenSwitches(options.quality, max_volume);
   TetGenMesh tg = RunTetGen(spec.surface, order, switches);
   info.tetgen_runs = 1;
-  const double ratio = static_cast<double>(tg.tets.size()) / options.target_tets;
-  if (ratio < 0.85 || ratio > 1.15) {
-    max_volume *= ratio;
+  double previous_volume = 0.0;
+  double previous_count = 0.0;
+  for (int run = 2; run <= 3; ++run) {
+    const double count = static_cast<double>(tg.tets.size());
+    const double ratio = count / options.target_tets;
+    if (ratio >= 0.85 && ratio <= 1.15) break;
+    double exponent = 1.0;
+    if (previous_count > 0.0 && previous_count != count && previous_volume != max_volume)
+      exponent = std::clamp(std::log(previous_count / count) / std::log(max_volume / previous_volume),
+                            0.2, 1.5);
+    previous_volume = max_volume;
+    previous_count = count;
+    max_volume *= std::pow(ratio, 1.0 / exponent);
     switches = TetGenSwitches(options.quality, max_volume);
     tg = RunTetGen(spec.surface, order, switches);
-    info.tetgen_runs = 2;
+    info.tetgen_runs = run;
   }
   const int num_nodes = static_cast<int>(tg.nodes.size());
   const int num_tets = static_cast<int>(tg.tets.size());

@@ -390,12 +390,17 @@ def landmarks() -> dict[str, Vec3]:
     }
 
 
-# Tets that TetGen (quality 1.5) makes for this face as a function of the
-# surface spacing h, measured: N(h) ≈ A / h² + B (h = 5, 7, 9 mm → 46.8k, 32.6k,
-# 27.4k tets). The floor B comes from the thin regions (5 mm forehead): quality
-# tets cannot be much larger than the flesh is thick.
-_TETS_PER_INV_SPACING2 = 700_000.0
-_TETS_FLOOR = 18_800.0
+# Tets that TetGen (quality 1.5, no volume bound) makes for this face as a
+# function of the surface spacing h, measured: h = 9, 7, 5, 2.94 mm → 27.4k,
+# 32.6k, 46.8k, 160k tets, fitted by N(h) ≈ B + A·(h_ref / h)^p (A raised to 180k from
+# the fit's 138k: builds at h = 3.5 and 4.8 mm gave 1.3× the fit). The floor B
+# comes from the thin regions (5 mm forehead): quality tets cannot be much
+# larger than the flesh is thick. Above what the surface alone forces, the
+# builder's volume bound adds tets.
+_TETS_FLOOR = 22_000.0
+_TETS_AT_REF = 180_000.0
+_REF_SPACING_MM = 2.94
+_SPACING_EXPONENT = 3.23
 MIN_SPACING_MM = 2.0
 MAX_SPACING_MM = 9.0
 
@@ -403,15 +408,17 @@ MAX_SPACING_MM = 9.0
 def surface_spacing_for(target_tets: int) -> float:
     """Grid spacing (mm) of the skin and bone surfaces for a model of about
     ``target_tets`` tets; below ~27k tets the spacing saturates at 9 mm (the
-    resolution floor of this face at quality 1.5)."""
+    resolution floor of this face at quality 1.5), above ~500k at 2 mm (the
+    builder's volume bound then supplies the rest)."""
     excess = max(float(target_tets) - _TETS_FLOOR, 1.0)
-    spacing = math.sqrt(_TETS_PER_INV_SPACING2 / excess)
+    spacing = _REF_SPACING_MM * (_TETS_AT_REF / excess) ** (1.0 / _SPACING_EXPONENT)
     return float(np.clip(spacing, MIN_SPACING_MM, MAX_SPACING_MM))
 
 
 def min_achievable_tets() -> int:
     """About the fewest tets the builder can make of this face at quality 1.5."""
-    return int(_TETS_FLOOR + _TETS_PER_INV_SPACING2 / MAX_SPACING_MM**2)
+    ratio = _REF_SPACING_MM / MAX_SPACING_MM
+    return int(_TETS_FLOOR + _TETS_AT_REF * ratio**_SPACING_EXPONENT)
 
 
 def generate_face(out: Path, target_tets: int = 30000, seed: int = 0) -> AnatomySpec:
