@@ -88,3 +88,47 @@ def test_c3d_round_trip_keeps_gaps(tmp_path: Path) -> None:
         back.positions, positions, rtol=1e-6, atol=1e-4
     )  # float32
     assert np.isnan(back.positions[5:9, 2]).all()
+
+
+def test_generated_capture_round_trips_through_the_importer(
+    generated_face_bundle: Path, tmp_path: Path
+) -> None:
+    from physeme.align import read_timeline
+    from physeme.capture.generated import CaptureOptions, generate_capture
+    from physeme.capture.media import read_audio
+    from physeme.capture.readers import read_markers
+
+    options = CaptureOptions(max_takes=1, include_heldout=False, noise_mm=0.4, seed=5)
+    [take] = generate_capture(tmp_path / "capture", generated_face_bundle, options)
+    assert take.failed_frames == 0
+    markers = read_markers(take.c3d_path)  # the importer reads what the generator wrote
+    model = read_bundle(generated_face_bundle)
+    assert markers.marker_names == tuple(model.marker_names)
+    assert markers.rate_hz == 120.0 and markers.n_frames == take.frames
+    assert 0.005 < markers.missing_fraction() < 0.03  # occlusion gaps, ~1%
+    truth = np.load(take.truth_path)
+    transforms = truth["head_transforms_mm"]
+    clean = np.einsum("fij,fmj->fmi", transforms[:, :3, :3], truth["markers_model_mm"])
+    clean += transforms[:, None, :3, 3]
+    noise = (markers.positions - clean)[~np.isnan(markers.positions)]
+    assert abs(noise.std() - 0.4) < 0.05 and abs(noise.mean()) < 0.05
+    # Phone timings are the TTS's own: the TextGrid written beside the C3D is the
+    # speech generator's timeline, and the audio covers it exactly.
+    speech = generate_speech_takes(
+        tmp_path / "again",
+        corpus_size="demo",
+        plot=False,
+        include_heldout=False,
+        seed=5,
+    )[0]
+    timeline = read_timeline(take.textgrid_path)
+    assert [i.phone for i in timeline.intervals] == [
+        i.phone for i in speech.timeline.intervals
+    ]
+    for got, want in zip(timeline.intervals, speech.timeline.intervals, strict=True):
+        assert (
+            abs(got.start_s - want.start_s) < 1e-6
+            and abs(got.end_s - want.end_s) < 1e-6
+        )
+    audio = read_audio(take.audio_path)
+    assert abs(audio.duration_s - timeline.end_s) < 1e-3
