@@ -247,8 +247,32 @@ StiffnessMatrix Assembler::MakeStiffness() const { return pattern_; }
 AssemblySummary Assembler::Evaluate(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
                                     HessianKind kind, Eigen::VectorXd* forces,
                                     StiffnessMatrix* stiffness, bool count_indefinite) const {
+  return EvaluateImpl(x, activations, kind, forces, stiffness, count_indefinite, nullptr, nullptr,
+                      nullptr);
+}
+
+AssemblySummary Assembler::EvaluateWithSensitivityTerms(
+    const mesh::NodeMatrix& x, const Eigen::VectorXd& activations, const Eigen::Vector3d& theta,
+    HessianKind kind, StiffnessMatrix* stiffness, Eigen::MatrixXd* unit_forces,
+    Eigen::MatrixXd* jaw_forces, bool count_indefinite) const {
+  if (stiffness == nullptr || kind == HessianKind::kNone)
+    Fail("EvaluateWithSensitivityTerms needs a stiffness and kExact or kProjected");
+  if (!theta.allFinite()) throw std::invalid_argument("Assembler: jaw parameters are not finite");
+  return EvaluateImpl(x, activations, kind, nullptr, stiffness, count_indefinite, &theta,
+                      unit_forces, jaw_forces);
+}
+
+AssemblySummary Assembler::EvaluateImpl(const mesh::NodeMatrix& x,
+                                        const Eigen::VectorXd& activations, HessianKind kind,
+                                        Eigen::VectorXd* forces, StiffnessMatrix* stiffness,
+                                        bool count_indefinite, const Eigen::Vector3d* theta,
+                                        Eigen::MatrixXd* unit_forces,
+                                        Eigen::MatrixXd* jaw_forces) const {
   const auto start = std::chrono::steady_clock::now();
   CheckInputs(x, activations);
+  if (unit_forces != nullptr) unit_forces->setZero(num_free_dofs(), num_muscles());
+  if (jaw_forces != nullptr) jaw_forces->setZero(num_free_dofs(), 3);
+  const Eigen::VectorXd unused;
   if (stiffness != nullptr) {
     if (kind == HessianKind::kNone) Fail("a stiffness was requested with HessianKind::kNone");
     if (stiffness->rows() != pattern_.rows() || stiffness->nonZeros() != pattern_.nonZeros() ||
@@ -282,6 +306,36 @@ AssemblySummary Assembler::Evaluate(const mesh::NodeMatrix& x, const Eigen::Vect
       for (int p = 0, pair = 0; p < 12; ++p)
         for (int q = p; q < 12; ++q, ++pair)
           if (index[pair] >= 0) values[index[pair]] += s.stiffness(p, q);
+    }
+    // As UnitActivationForces.
+    const int muscle = mesh_.muscle_id(t);
+    if (unit_forces != nullptr && muscle >= 0) {
+      TetState u;
+      EvaluateTet(mesh_, materials_, t, x, unused, HessianKind::kNone, true, false, true, &u);
+      for (int a = 0; a < 4; ++a) {
+        const int k = free_index_[tets(t, a)];
+        if (k >= 0) unit_forces->block<3, 1>(3 * k, muscle) += u.forces.segment<3>(3 * a);
+      }
+    }
+    // As JawForceSensitivity (s.stiffness is this tet's Hessian of `kind`).
+    if (jaw_forces != nullptr && kind != HessianKind::kNone) {
+      bool has_jaw = false, has_free = false;
+      for (int a = 0; a < 4; ++a) {
+        has_jaw |= mesh_.role(tets(t, a)) == mesh::NodeRole::kJaw;
+        has_free |= free_index_[tets(t, a)] >= 0;
+      }
+      if (has_jaw && has_free) {
+        Eigen::Matrix<double, 12, 3> motion = Eigen::Matrix<double, 12, 3>::Zero();
+        for (int a = 0; a < 4; ++a)
+          if (mesh_.role(tets(t, a)) == mesh::NodeRole::kJaw)
+            motion.block<3, 3>(3 * a, 0) =
+                JawJacobian(jaw_, *theta, mesh_.rest_positions().row(tets(t, a)).transpose());
+        const Eigen::Matrix<double, 12, 3> df = -s.stiffness * motion;
+        for (int a = 0; a < 4; ++a) {
+          const int k = free_index_[tets(t, a)];
+          if (k >= 0) jaw_forces->block<3, 3>(3 * k, 0) += df.block<3, 3>(3 * a, 0);
+        }
+      }
     }
   });
   AssemblySummary summary;

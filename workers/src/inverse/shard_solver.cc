@@ -26,6 +26,13 @@ solve::NewtonOptions InverseOptions::DefaultNewton() {
   o.absolute_tolerance = 1e-7;
   o.relative_tolerance = 1e-4;
   o.linear_solver = solve::LinearSolverType::kPcgWithPreviousFactor;
+  // The inverse never reads Sensitivities::indefinite_tets: skip its
+  // per-tet projected kernel evaluation (dx/dq are unchanged).
+  o.count_indefinite_tets = false;
+  // Trial points are close to the last accepted iterate, whose exact
+  // factorization the sensitivity solve leaves cached: chord steps reach
+  // equilibrium there without assembling K.
+  o.chord_contraction = 0.5;
   return o;
 }
 

@@ -54,6 +54,8 @@ bool NewtonOptions::IsValid(std::string* why) const {
   if (!(pcg_relative_tolerance > 0.0 && pcg_relative_tolerance < 1.0))
     return fail("pcg_relative_tolerance must be in (0, 1)");
   if (pcg_max_iterations < 1) return fail("pcg_max_iterations must be ≥ 1");
+  if (!(chord_contraction >= 0.0 && chord_contraction < 1.0))
+    return fail("chord_contraction must be in [0, 1)");
   return true;
 }
 
@@ -142,6 +144,7 @@ NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
       std::max(options_.absolute_tolerance, options_.relative_tolerance * s.initial_residual);
   mesh::NodeMatrix trial;
   Eigen::VectorXd trial_f, step;
+  bool try_chord = options_.chord_contraction > 0.0;
   while (true) {
     if (residual <= tolerance) {
       s.status = NewtonStatus::kConverged;
@@ -150,6 +153,41 @@ NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
     if (s.iterations >= options_.max_iterations) {
       s.status = NewtonStatus::kMaxIterations;
       break;
+    }
+    if (try_chord && have_factor_) {
+      // Chord step with the cached factorization: no assembly, no factoring.
+      const auto t = Clock::now();
+      step = cholesky_.Solve(f);
+      s.linear_solve_seconds += SecondsSince(t);
+      const double slope = f.dot(step);
+      bool accepted = false;
+      fem::AssemblySummary trial_summary;
+      double trial_residual = 0.0;
+      if (slope > 0.0 && step.allFinite()) {
+        trial = *x;
+        AddToFree(mesh, step, 1.0, &trial);
+        trial_summary = assembler_.Evaluate(trial, activations, HessianKind::kNone, &trial_f, nullptr);
+        trial_residual = trial_f.norm();
+        if (std::isfinite(trial_summary.energy) && std::isfinite(trial_residual) &&
+            trial_residual <= options_.chord_contraction * residual) {
+          const double noise =
+              1e-12 * std::max(current.energy_magnitude, trial_summary.energy_magnitude);
+          const bool armijo =
+              trial_summary.energy <= current.energy - options_.armijo_constant * slope;
+          const bool flat = std::abs(trial_summary.energy - current.energy) <= noise;
+          accepted = armijo || flat;
+        }
+      }
+      if (accepted) {
+        std::swap(*x, trial);
+        std::swap(f, trial_f);
+        current = trial_summary;
+        residual = trial_residual;
+        s.iterations += 1;
+        s.chord_iterations += 1;
+        continue;
+      }
+      try_chord = false;
     }
     // Newton direction K p = f for the Hessian `kind`; false when K is
     // singular or p is not a descent direction.
@@ -227,7 +265,7 @@ NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
     residual = trial_residual;
     s.iterations += 1;
   }
-  if (s.iterations > 0) {
+  if (s.iterations > s.chord_iterations) {  // Chord steps alone leave the choice as it was.
     last_solve_ended_exact_ = s.status == NewtonStatus::kConverged && last_step_exact;
   }
   s.final_residual = residual;
@@ -249,9 +287,15 @@ Sensitivities QuasistaticSolver::ComputeSensitivities(const mesh::NodeMatrix& x,
   assembler_.CheckInputs(x, activations);
   if (!theta.allFinite()) throw std::invalid_argument("ComputeSensitivities: θ is not finite");
   Sensitivities out;
-  out.indefinite_tets =
-      assembler_.Evaluate(x, activations, HessianKind::kExact, nullptr, &stiffness_, true)
+  const bool count = options_.count_indefinite_tets;
+  // Exact K, unit-activation forces gᵢ and −K_FJ ∂x_J/∂θ in one pass.
+  Eigen::MatrixXd unit_forces, jaw_forces;
+  const int indefinite =
+      assembler_
+          .EvaluateWithSensitivityTerms(x, activations, theta, HessianKind::kExact, &stiffness_,
+                                        &unit_forces, &jaw_forces, count)
           .indefinite_tets;
+  out.indefinite_tets = count ? indefinite : -1;
   HessianKind kind = HessianKind::kExact;
   bool ok = cholesky_.Factorize(stiffness_);
   if (!ok) {
@@ -269,8 +313,10 @@ Sensitivities QuasistaticSolver::ComputeSensitivities(const mesh::NodeMatrix& x,
   const int m = assembler_.num_muscles();
   const int n = assembler_.num_free_dofs();
   Eigen::MatrixXd rhs(n, m + 3);
-  rhs.leftCols(m) = assembler_.UnitActivationForces(x);
-  rhs.rightCols(3) = assembler_.JawForceSensitivity(x, activations, theta, kind);
+  rhs.leftCols(m) = unit_forces;
+  rhs.rightCols(3) = kind == HessianKind::kExact
+                         ? jaw_forces
+                         : assembler_.JawForceSensitivity(x, activations, theta, kind);
   const Eigen::MatrixXd solution = cholesky_.Solve(rhs);  // One blocked solve.
   const mesh::TetMesh& mesh = assembler_.mesh();
   out.dx_da = Eigen::MatrixXd::Zero(3 * mesh.num_nodes(), m);

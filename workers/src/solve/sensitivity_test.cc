@@ -155,5 +155,71 @@ TEST_F(SensitivityTest, FallsBackToTheProjectedStiffnessWhenTheExactOneIsNotSpd)
   EXPECT_TRUE(s.dx_dtheta.allFinite());
 }
 
+
+TEST_F(SensitivityTest, SkippingTheIndefiniteCountGivesIdenticalSensitivities) {
+  const Eigen::VectorXd a = Eigen::Vector2d(0.5, 0.4);
+  const Eigen::Vector3d theta(0.05, 0.001, -0.0005);
+  QuasistaticSolver counting(assembler_, Tight());
+  const NodeMatrix x = Equilibrium(&counting, a, theta, mesh_.rest_positions());
+  NewtonOptions o = Tight();
+  o.count_indefinite_tets = false;
+  QuasistaticSolver skipping(assembler_, o);
+  const Sensitivities with = counting.ComputeSensitivities(x, a, theta);
+  const Sensitivities without = skipping.ComputeSensitivities(x, a, theta);
+  ASSERT_TRUE(with.ok);
+  ASSERT_TRUE(without.ok);
+  EXPECT_GT(with.indefinite_tets, 0);
+  EXPECT_EQ(without.indefinite_tets, -1);
+  EXPECT_EQ(with.approximate, without.approximate);
+  EXPECT_TRUE(with.dx_da == without.dx_da);
+  EXPECT_TRUE(with.dx_dtheta == without.dx_dtheta);
+}
+
+TEST_F(SensitivityTest, FusedSensitivityTermsMatchTheSeparatePasses) {
+  const Eigen::VectorXd a = Eigen::Vector2d(0.5, 0.4);
+  const Eigen::Vector3d theta(0.05, 0.001, -0.0005);
+  QuasistaticSolver solver(assembler_, Tight());
+  const NodeMatrix x = Equilibrium(&solver, a, theta, mesh_.rest_positions());
+  for (material::HessianKind kind : {material::HessianKind::kExact, material::HessianKind::kProjected}) {
+    fem::StiffnessMatrix separate = assembler_.MakeStiffness(), fused = assembler_.MakeStiffness();
+    const fem::AssemblySummary s1 = assembler_.Evaluate(x, a, kind, nullptr, &separate, true);
+    Eigen::MatrixXd g, jaw;
+    const fem::AssemblySummary s2 =
+        assembler_.EvaluateWithSensitivityTerms(x, a, theta, kind, &fused, &g, &jaw, true);
+    EXPECT_EQ(s1.energy, s2.energy);
+    EXPECT_EQ(s1.indefinite_tets, s2.indefinite_tets);
+    EXPECT_TRUE(Eigen::Map<const Eigen::VectorXd>(separate.valuePtr(), separate.nonZeros()) ==
+                Eigen::Map<const Eigen::VectorXd>(fused.valuePtr(), fused.nonZeros()));
+    EXPECT_TRUE(g == assembler_.UnitActivationForces(x));
+    EXPECT_TRUE(jaw == assembler_.JawForceSensitivity(x, a, theta, kind));
+  }
+}
+
+TEST_F(SensitivityTest, ChordStepsReachTheSameEquilibrium) {
+  const Eigen::VectorXd a = Eigen::Vector2d(0.5, 0.4);
+  const Eigen::Vector3d theta(0.05, 0.001, -0.0005);
+  NewtonOptions o = Tight();
+  o.absolute_tolerance = 1e-9;
+  o.relative_tolerance = 1e-8;
+  QuasistaticSolver plain(assembler_, o);
+  const NodeMatrix x0 = Equilibrium(&plain, a, theta, mesh_.rest_positions());
+  o.chord_contraction = 0.5;
+  QuasistaticSolver chord(assembler_, o);
+  ASSERT_TRUE(chord.ComputeSensitivities(x0, a, theta).ok);  // Caches a factorization at x0.
+  const Eigen::VectorXd a1 = Eigen::Vector2d(0.52, 0.41);
+  NodeMatrix xp = x0, xc = x0;
+  const NewtonSummary sp = plain.Solve(a1, theta, &xp);
+  const NewtonSummary sc = chord.Solve(a1, theta, &xc);
+  ASSERT_EQ(sp.status, NewtonStatus::kConverged) << sp.message;
+  ASSERT_EQ(sc.status, NewtonStatus::kConverged) << sc.message;
+  EXPECT_GT(sc.chord_iterations, 0);
+  EXPECT_EQ(sp.chord_iterations, 0);
+  EXPECT_EQ(sc.factorizations, 0);
+  EXPECT_LT((Flat(xc) - Flat(xp)).cwiseAbs().maxCoeff(), 1e-9);
+  NewtonOptions bad = o;
+  bad.chord_contraction = 1.0;
+  EXPECT_FALSE(bad.IsValid(nullptr));
+}
+
 }  // namespace
 }  // namespace physeme::solve

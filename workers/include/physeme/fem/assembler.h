@@ -89,6 +89,20 @@ class Assembler {
                            material::HessianKind kind, Eigen::VectorXd* forces,
                            StiffnessMatrix* stiffness, bool count_indefinite = false) const;
 
+  // Evaluate(x, a, kind, nullptr, stiffness, count_indefinite) plus, in the
+  // same loop over tets, `unit_forces` = UnitActivationForces(x) and
+  // `jaw_forces` = JawForceSensitivity(x, a, θ, kind) when non-null (the same
+  // values; one pass instead of three). `stiffness` and kind ≠ kNone are
+  // required. Used by the sensitivity solve.
+  AssemblySummary EvaluateWithSensitivityTerms(const mesh::NodeMatrix& x,
+                                               const Eigen::VectorXd& activations,
+                                               const Eigen::Vector3d& theta,
+                                               material::HessianKind kind,
+                                               StiffnessMatrix* stiffness,
+                                               Eigen::MatrixXd* unit_forces,
+                                               Eigen::MatrixXd* jaw_forces,
+                                               bool count_indefinite = false) const;
+
   // E(x, a) only.
   double Energy(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations) const;
 
@@ -120,6 +134,12 @@ class Assembler {
   // Calls body(tet) for every tet, color by color, in parallel within a color.
   template <typename Body>
   void ForEachTetColored(const Body& body) const;
+  // Evaluate, optionally with the sensitivity terms (theta needed for jaw_forces).
+  AssemblySummary EvaluateImpl(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
+                               material::HessianKind kind, Eigen::VectorXd* forces,
+                               StiffnessMatrix* stiffness, bool count_indefinite,
+                               const Eigen::Vector3d* theta, Eigen::MatrixXd* unit_forces,
+                               Eigen::MatrixXd* jaw_forces) const;
 
   const mesh::TetMesh& mesh_;
   Materials materials_;

@@ -119,7 +119,11 @@ struct InverseOptions {
   int max_jacobian_age_frames = 4;
   int refresh_after_lm_iterations = 3;
   // Newton for the equilibria. The default uses PCG preconditioned by the
-  // cached factorization (the sensitivity one at the current iterate).
+  // cached factorization (the sensitivity one at the current iterate), and
+  // does not count indefinite tets in the sensitivity solves
+  // (count_indefinite_tets = false; the inverse never reads that count), and
+  // takes chord steps with that factorization first (chord_contraction = 0.5).
+  // Trial points of LM lie near the last accepted iterate.
   solve::NewtonOptions newton = DefaultNewton();
   markers::HeadPoseOptions head_pose;
 

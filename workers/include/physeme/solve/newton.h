@@ -16,7 +16,9 @@
 // recent factorization this solver holds (from an earlier iteration or frame,
 // or from ComputeSensitivities), refactoring only when CG does not reach its
 // tolerance within pcg_max_iterations — "factorizations per frame" is the cost
-// it avoids.
+// it avoids. With chord_contraction > 0, iterations first try chord steps
+// p = K_cached⁻¹ f with whatever factorization is cached (no assembly at all)
+// while each one contracts ‖f‖ enough.
 //
 // ComputeSensitivities at an equilibrium x*: one factorization of the EXACT
 // K_FF and one blocked solve give dx_F/daᵢ = K⁻¹ gᵢ and dx_F/dθₖ =
@@ -73,6 +75,22 @@ struct NewtonOptions {
   double pcg_relative_tolerance = 1e-3;
   // PCG: iterations before falling back to a fresh factorization.
   int pcg_max_iterations = 60;
+  // ComputeSensitivities: count the tets whose Hessian projection would
+  // change something (Sensitivities::indefinite_tets). Costs one extra
+  // projected kernel evaluation (eigen-decomposition) per tet; when false,
+  // indefinite_tets is reported as −1 and dx/dq are identical. Default true
+  // (InverseOptions::DefaultNewton turns it off).
+  bool count_indefinite_tets = true;
+  // Chord (modified Newton) steps: while this solver holds a factorization
+  // (from an earlier iteration, frame or ComputeSensitivities), first try
+  // p = K_cached⁻¹ f, which needs no assembly and no factorization — one
+  // back-substitution and one energy/force evaluation. The full step
+  // (α = 1) is kept if it satisfies the line-search condition and lowers
+  // ‖f_F‖₂ at least by this factor; otherwise chord steps stop for the rest
+  // of the solve and regular Newton iterations take over. In [0, 1); 0
+  // (default) = off. Counted in NewtonSummary::iterations and
+  // chord_iterations. InverseOptions::DefaultNewton uses 0.5.
+  double chord_contraction = 0.0;
 
   bool IsValid(std::string* why) const;
 };
@@ -96,6 +114,7 @@ struct NewtonSummary {
   int backtracks = 0;           // Line-search step halvings over all steps.
   int projected_fallbacks = 0;  // Exact K was not SPD → projected.
   int exact_iterations = 0;     // Newton steps taken with the exact Hessian.
+  int chord_iterations = 0;     // Of `iterations`, chord steps (see chord_contraction).
   double initial_residual = 0.0;  // ‖f_F‖₂ at the start, N.
   double final_residual = 0.0;    // ‖f_F‖₂ at the end, N.
   double energy = 0.0;            // E at the end, J.
@@ -110,7 +129,8 @@ struct Sensitivities {
   Eigen::MatrixXd dx_dtheta;  // #nodes·3 × 3, m per rad / per m (jaw rows = ∂x_J/∂θ).
   bool ok = false;            // False if no K could be factored.
   bool approximate = false;   // The projected K was used (exact one not SPD).
-  int indefinite_tets = 0;    // Tets whose Hessian projection changes something at x.
+  int indefinite_tets = 0;    // Tets whose Hessian projection changes something at x
+                              // (−1 when NewtonOptions::count_indefinite_tets is false).
   double seconds = 0.0;
 };
 
