@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.table import Table
 
@@ -50,29 +51,29 @@ def _stage_worker(out: Path) -> dict[str, object]:
 
 #: The demo model's resolution (about this many tets; see physeme model generate).
 DEMO_TETS = 30_000
+#: The capture is simulated on a finer model of the same face than the one the
+#: inverse uses, so the inverse is not validated on its own discretization.
+DEMO_TRUTH_TETS = 60_000
 
 
 def _stage_generate_face(out: Path) -> dict[str, object]:
     spec = generate_face(out / "face-spec", target_tets=DEMO_TETS)
+    generate_face(out / "face-spec-fine", target_tets=DEMO_TRUTH_TETS)
     return {"muscles": len(spec.muscles), "markers": len(spec.markers)}
+
+
+def _build(spec: Path, bundle: Path, tets: int) -> None:
+    args = [str(find_executable("physeme-model")), "build", str(spec), str(bundle),
+            "--tets", str(tets), "--force", "--output", "json"]  # fmt: skip
+    result = subprocess.run(args, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        raise PhysemeError(f"building {bundle.name} failed: {result.stderr.strip()}")
 
 
 def _stage_build_model(out: Path) -> dict[str, object]:
     bundle = out / "face-model"
-    args = [
-        str(find_executable("physeme-model")),
-        "build",
-        str(out / "face-spec"),
-        str(bundle),
-        "--tets",
-        str(DEMO_TETS),
-        "--force",
-        "--output",
-        "json",
-    ]
-    result = subprocess.run(args, capture_output=True, text=True, check=False)
-    if result.returncode != 0:
-        raise PhysemeError(f"building the demo model failed: {result.stderr.strip()}")
+    _build(out / "face-spec", bundle, DEMO_TETS)
+    _build(out / "face-spec-fine", out / "face-model-fine", DEMO_TRUTH_TETS)
     model = read_bundle(bundle)
     render = render_views(
         out / "face-model.png",
@@ -84,7 +85,8 @@ def _stage_build_model(out: Path) -> dict[str, object]:
         title=f"demo face model: {len(model.tets)} tets",
         skin_alpha=0.35,
     )
-    return {"tets": len(model.tets), "nodes": len(model.nodes_m), "render": str(render)}
+    fine = read_bundle(out / "face-model-fine")
+    return {"tets": len(model.tets), "fine_tets": len(fine.tets), "render": str(render)}
 
 
 def _stage_load_model(out: Path) -> dict[str, object]:
@@ -99,11 +101,50 @@ def _stage_load_model(out: Path) -> dict[str, object]:
     }
 
 
+#: Demo capture: the first corpus take only, and every DEMO_STRIDE-th frame inverted,
+#: so the demo fits a 2-core machine (the full corpus is `physeme capture generate`).
+DEMO_TAKES = 1
+DEMO_STRIDE = 10
+
+
+def _stage_capture(out: Path) -> dict[str, object]:
+    from physeme.capture.generated import CaptureOptions, generate_capture
+
+    takes = generate_capture(
+        out / "capture",
+        out / "face-model-fine",
+        CaptureOptions(max_takes=DEMO_TAKES, include_heldout=False),
+    )
+    return {
+        "takes": len(takes),
+        "frames": sum(t.frames for t in takes),
+        "c3d": str(takes[0].c3d_path),
+    }
+
+
+def _stage_invert(out: Path) -> dict[str, object]:
+    from physeme.jobs.local import invert_capture
+
+    c3d = next((out / "capture" / "corpus").glob("*.c3d"))
+    run = invert_capture(c3d, out / "face-model", out / "inverse", stride=DEMO_STRIDE)
+    truth = np.load(c3d.with_suffix(".truth.npz"))
+    error = run.activations - truth["activations"][::DEMO_STRIDE]
+    return {
+        "frames": run.frames,
+        "converged": run.converged,
+        "marker_rms_mm": round(float(np.nanmedian(run.marker_rms_mm)), 3),
+        "activation_rms_error": round(float(np.sqrt(np.mean(error**2))), 4),
+        "plot": str(run.plot_path),
+    }
+
+
 STAGES: list[tuple[str, Callable[[Path], dict[str, object]]]] = [
     ("start a physeme-worker (protocol handshake + ping)", _stage_worker),
     ("generate the anatomical face (spec: surface, 39 muscles, markers)", _stage_generate_face),
-    ("build the simulation model (TetGen) and render it", _stage_build_model),
+    ("build the simulation models (TetGen; a finer one for the capture)", _stage_build_model),
     ("load the model into a worker", _stage_load_model),
+    ("generate a speech capture on the fine model (espeak-ng, forward sim, C3D)", _stage_capture),
+    ("invert the capture (Ceres per frame, analytic Jacobians)", _stage_invert),
 ]
 
 
