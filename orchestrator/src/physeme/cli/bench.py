@@ -37,6 +37,79 @@ def _run_json(args: list[str]) -> dict[str, Any]:
     return data
 
 
+INVERT_COLUMNS = (
+    "tets",
+    "frames",
+    "noise_mm",
+    "marker_rms_mm",
+    "median_frame_s",
+    "p90_frame_s",
+    "factor_s",
+    "frame_over_factor",
+    "lm_iters",
+    "newton_iters",
+    "cold_median_frame_s",
+    "peak_mem_mb",
+)
+
+
+def _finish(
+    rows: list[dict[str, Any]],
+    columns: tuple[str, ...],
+    output: OutputFormat,
+    json_out: Path | None,
+) -> None:
+    """Writes {"rows": [...]} to ``json_out`` if given, and prints it as JSON or a table."""
+    report = {"rows": rows}
+    if json_out is not None:
+        json_out.write_text(json.dumps(report, indent=1))
+    if output is OutputFormat.json:
+        print_json(report)
+        return
+    table = Table(*columns)
+    for row in rows:
+        table.add_row(
+            *(
+                f"{row[c]:.4g}" if isinstance(row.get(c), float) else str(row.get(c, ""))
+                for c in columns
+            )
+        )
+    console.print(table)
+
+
+@app.command("invert")
+def invert_command(
+    tets: Annotated[
+        list[int] | None,
+        typer.Option("--tets", help="Approximate tet counts of the face-like shell (repeatable)."),
+    ] = None,
+    bundle: Annotated[
+        Path | None, typer.Option(help="Measure on this model bundle instead.")
+    ] = None,
+    frames: Annotated[int, typer.Option(min=2, help="Frames of the speech-like sequence.")] = 120,
+    jacobian: Annotated[str, typer.Option(help="exact, once, reuse or all.")] = "reuse",
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+    json_out: Annotated[Path | None, typer.Option(help="Also write the JSON to this file.")] = None,
+) -> None:
+    """Inverse per frame on a warm-started speech-like sequence: median/p90 seconds per
+    frame, as a multiple of one factorization (goal ≤ 2.0), LM and Newton iterations,
+    cold vs warm start, peak memory. Each size runs in its own process."""
+    binary = str(find_executable("physeme-bench-invert"))
+    common = ["--frames", str(frames), "--jacobian", jacobian, "--output", "json"]
+    runs = (
+        [["--bundle", str(bundle)]]
+        if bundle
+        else [["--tets", str(n)] for n in (tets or [30_000, 100_000])]
+    )
+    rows: list[dict[str, Any]] = []
+    for run in runs:
+        with console.status(f"measuring {' '.join(run)}"):
+            rows += _run_json([binary, *run, *common])["rows"]
+    _finish(rows, INVERT_COLUMNS, output, json_out)
+
+
 @app.command("fem")
 def fem_command(
     tets: Annotated[
@@ -60,15 +133,4 @@ def fem_command(
     for size in sizes:
         with console.status(f"measuring ~{size} tets"):
             rows += _run_json([binary, "--tets", str(size), "--output", "json"])["rows"]
-    report = {"rows": rows}
-    if json_out is not None:
-        json_out.write_text(json.dumps(report, indent=1))
-    if output is OutputFormat.json:
-        print_json(report)
-        return
-    table = Table(*FEM_COLUMNS)
-    for row in rows:
-        table.add_row(
-            *(f"{row[c]:.4g}" if isinstance(row[c], float) else str(row[c]) for c in FEM_COLUMNS)
-        )
-    console.print(table)
+    _finish(rows, FEM_COLUMNS, output, json_out)
