@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
 import numpy as np
 from physeme.align import Phone, PhoneInterval, PhoneTimeline
-from physeme.physemes import Physeme
+from physeme.physemes import Physeme, TakeSignals
+from physeme.physemes.synthetic import synthetic_take
 
 
 def make_physeme(
@@ -73,3 +75,36 @@ def timeline(*phones: tuple[str, float]) -> PhoneTimeline:
         )
         start += duration
     return PhoneTimeline(tuple(intervals))
+
+
+#: The takes the library is cut from: (name, phones with durations in s).
+LIBRARY_TAKES: tuple[tuple[str, tuple[tuple[str, float], ...]], ...] = (
+    (
+        "take_map",
+        (("pau", 0.15), ("m", 0.09), ("ae", 0.14), ("p", 0.08), ("pau", 0.15)),
+    ),
+    (
+        "take_mop",
+        (("pau", 0.15), ("m", 0.11), ("aa", 0.16), ("p", 0.10), ("pau", 0.15)),
+    ),
+    (
+        "take_pam",
+        (("pau", 0.15), ("p", 0.08), ("ae", 0.12), ("m", 0.10), ("pau", 0.15)),
+    ),
+)
+
+
+def library_takes(
+    muscles: int = 2, scale: float = 0.5
+) -> list[tuple[TakeSignals, PhoneTimeline]]:
+    """The synthetic takes (signals, timeline), activations scaled to ``scale``."""
+    out = []
+    for seed, (name, phones) in enumerate(LIBRARY_TAKES):
+        signals, timeline = synthetic_take(name, phones, muscles=muscles, seed=seed)
+        signals = dataclasses.replace(signals, activations=signals.activations * scale)
+        out.append((signals, timeline))
+    return out
+
+
+#: "pam" as none of the library takes says it: p, aa and m from different takes.
+TARGET = timeline(("pau", 0.12), ("p", 0.09), ("aa", 0.15), ("m", 0.1), ("pau", 0.12))

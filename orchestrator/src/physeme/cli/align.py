@@ -62,7 +62,7 @@ def align_command(
 
     Phones are Festival radio codes (lowercase ARPAbet, pau for silence); times in seconds.
     """
-    pronunciations = dict(_pronunciation(entry) for entry in pronounce or [])
+    pronunciations = dict(parse_pronunciation(entry) for entry in pronounce or [])
     samples, sample_rate = load_audio(audio, raw_rate=rate)
     with err_console.status(f"Aligning {audio.name} ..."):
         timeline = align((samples, sample_rate), text, pronunciations=pronunciations)
@@ -88,7 +88,7 @@ def align_command(
     )
 
 
-def _pronunciation(entry: str) -> tuple[str, str]:
+def parse_pronunciation(entry: str) -> tuple[str, str]:
     """Splits a ``--pronounce`` value ``WORD=PHONES``."""
     word, sep, phones = entry.partition("=")
     if not sep or not word.strip() or not phones.strip():

@@ -20,6 +20,7 @@ from physeme.cli import (
     physemes,
     run,
     serve,
+    synth,
     token,
     worker,
 )
@@ -56,6 +57,8 @@ app.add_typer(serve.app)
 app.add_typer(run.app)
 app.add_typer(invert.app)
 app.add_typer(run.runner_app, name="runner")
+# One command, `physeme synth --audio A.wav --text "..."`.
+app.add_typer(synth.app)
 
 
 def _version_callback(value: bool) -> None:

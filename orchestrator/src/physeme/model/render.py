@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import numpy.typing as npt
+from matplotlib.axes import Axes
 from matplotlib.collections import PolyCollection
 
 FloatArray = npt.NDArray[np.float64]
@@ -25,6 +26,43 @@ VIEWS: dict[str, FloatArray] = {
     # Seen from the subject's left (+x): screen-x = −z (face points left on screen).
     "side": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),
 }
+
+
+#: The light, fixed relative to the viewer, so every view is lit from its upper left.
+LIGHT = np.array([-0.55, 0.6, 0.6]) / np.linalg.norm([-0.55, 0.6, 0.6])
+
+
+def draw_skin(
+    ax: Axes,
+    skin_vertices: FloatArray,
+    skin_faces: npt.NDArray[np.int64],
+    view: str = "front",
+    alpha: float = 1.0,
+    colors: FloatArray | None = None,
+) -> None:
+    """Draws a shaded skin mesh into ``ax`` as seen from ``view`` (painter's order).
+
+    Args:
+        skin_vertices: V × 3 mm. skin_faces: F × 3 vertex indices.
+        colors: Optional F × 3 per-face base colours (default: skin tone).
+    """
+    v = skin_vertices @ VIEWS[view].T
+    tri = v[skin_faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
+    facing = normals[:, 2] > 0
+    shade = np.clip(0.25 + 0.75 * (normals @ LIGHT), 0.12, 1.0)
+    order = np.argsort(tri[:, :, 2].mean(axis=1))
+    order = order[facing[order]]
+    base = np.array([0.93, 0.78, 0.68]) if colors is None else colors[order]
+    rgba = np.column_stack([base * shade[order][:, None], np.full(len(order), alpha)])
+    # Opaque skin gets edges of its own colour: no hairline seams between triangles.
+    edges = rgba if alpha >= 0.99 else "none"
+    ax.add_collection(
+        PolyCollection(
+            list(tri[order][:, :, :2]), facecolors=rgba, edgecolors=edges, linewidths=0.3
+        )
+    )
 
 
 def render_views(
@@ -50,30 +88,10 @@ def render_views(
     """
     fig, axes = plt.subplots(1, len(views), figsize=(6.5 * len(views), 7.5), dpi=110)
     axes = np.atleast_1d(axes)
-    light = np.array([-0.55, 0.6, 0.6]) / np.linalg.norm([-0.55, 0.6, 0.6])
     cmap = plt.get_cmap("tab20")
     for ax, view in zip(axes, views, strict=True):
         rot = VIEWS[view]
-        # The light is fixed relative to the viewer, so every view is lit from its upper left.
-        v = skin_vertices @ rot.T
-        tri = v[skin_faces]
-        normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
-        facing = normals[:, 2] > 0
-        shade = np.clip(0.25 + 0.75 * (normals @ light), 0.12, 1.0)
-        order = np.argsort(tri[:, :, 2].mean(axis=1))
-        order = order[facing[order]]
-        colors = np.column_stack(
-            [
-                0.93 * shade[order],
-                0.78 * shade[order],
-                0.68 * shade[order],
-                np.full(len(order), skin_alpha),
-            ]
-        )
-        ax.add_collection(
-            PolyCollection(list(tri[order][:, :, :2]), facecolors=colors, edgecolors="none")
-        )
+        draw_skin(ax, skin_vertices, skin_faces, view, skin_alpha)
         for k, (name, fibers) in enumerate(muscles):
             color = cmap(k % 20)
             for fiber in fibers:

@@ -45,3 +45,64 @@ def add_expression(
     elif g.ndim != 0:
         raise ValueError(f"gain: expected a scalar or ({samples},), got {tuple(g.shape)}")
     return (activations + g * expr).clamp(0.0, 1.0)
+
+
+#: Generated expressions: activation per muscle (base name, both sides), for the
+#: muscle set of the generated face (and any model that names its muscles alike).
+EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
+    "smile": {
+        "zygomaticus_major": 0.55,
+        "zygomaticus_minor": 0.2,
+        "levator_anguli_oris": 0.2,
+        "risorius": 0.15,
+        "orbicularis_oculi": 0.15,
+    },
+    "frown": {
+        "depressor_anguli_oris": 0.5,
+        "corrugator": 0.45,
+        "mentalis": 0.25,
+        "platysma": 0.15,
+        "procerus": 0.3,
+    },
+    "surprise": {"frontalis": 0.6, "levator_labii_superioris": 0.1},
+}
+
+
+def _base_name(muscle: str) -> str:
+    for suffix in ("_l", "_r"):
+        if muscle.endswith(suffix):
+            return muscle[: -len(suffix)]
+    return muscle
+
+
+def expression_vector(
+    expression: str | dict[str, float], muscle_names: list[str] | tuple[str, ...]
+) -> torch.Tensor:
+    """(muscles,) float64 activations of a named preset or a {muscle: activation} mapping.
+
+    A mapping may name muscles exactly (``zygomaticus_major_l``) or by their base name
+    (``zygomaticus_major``: both sides). A preset uses those of its muscles the model has.
+
+    Raises:
+        ValueError: Unknown preset, a name that matches no muscle, or a value outside [0, 1].
+    """
+    if isinstance(expression, str):
+        if expression not in EXPRESSION_PRESETS:
+            raise ValueError(
+                f"unknown expression {expression!r}; presets: {', '.join(EXPRESSION_PRESETS)}"
+            )
+        mapping = EXPRESSION_PRESETS[expression]
+    else:
+        mapping = expression
+    preset = isinstance(expression, str)
+    vector = torch.zeros(len(muscle_names), dtype=torch.float64)
+    for name, value in mapping.items():
+        if not 0.0 <= float(value) <= 1.0:
+            raise ValueError(f"expression activation of {name} is {value}; expected [0, 1]")
+        hits = [i for i, m in enumerate(muscle_names) if m == name or _base_name(m) == name]
+        if not hits and not preset:  # a preset uses the muscles a model has
+            raise ValueError(f"expression names muscle {name!r}, which the model does not have")
+        vector[hits] = float(value)
+    if not bool(vector.any()):
+        raise ValueError(f"the model has none of the muscles of expression {expression!r}")
+    return vector
