@@ -31,6 +31,8 @@ apt_packages=(
   nlohmann-json3-dev
   espeak-ng sox
   postgresql   # the store's tests run against a real server on loopback
+  # --- dashboard (orchestrator/web): headless browser of its tests (tests/web) ---
+  chromium chromium-driver
 )
 if [[ "${SKIP_APT:-0}" != 1 ]]; then
   missing=()
@@ -80,4 +82,27 @@ fi
 log "building the C++ workers"
 ninja -C "$build/workers" --quiet
 test -x "$build/workers/physeme-worker"
+
+# --- 5. Dashboard page (orchestrator/web): npm ci, then the esbuild bundle --------
+# Bundles three.js & co. into orchestrator/src/physeme/web/static/dist (gitignored),
+# served by `physeme serve` at /ui; nothing is fetched at run time.
+web="$root/orchestrator/web"
+if ! command -v npm >/dev/null && [[ "${SKIP_APT:-0}" != 1 ]]; then
+  log "installing Node.js and npm"
+  sudo_cmd=(); [[ $(id -u) -ne 0 ]] && sudo_cmd=(sudo)
+  DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq --no-install-recommends nodejs npm
+fi
+npm_stamp="$stamps/npm-$(hash_of "$web/package.json" "$web/package-lock.json")"
+if [[ ! -f "$npm_stamp" || ! -d "$web/node_modules" ]]; then
+  log "installing the dashboard's npm packages"
+  (cd "$web" && npm ci --no-audit --no-fund --loglevel=error)
+  rm -f "$stamps"/npm-*; touch "$npm_stamp"
+fi
+page_stamp="$stamps/page-$(hash_of "$web/package-lock.json" "$web/build.mjs" "$web"/src/*)"
+if [[ ! -f "$page_stamp" || ! -f orchestrator/src/physeme/web/static/dist/index.html ]]; then
+  log "building the dashboard page"
+  (cd "$web" && node build.mjs)
+  rm -f "$stamps"/page-*; touch "$page_stamp"
+fi
+# --- end of the dashboard block ------------------------------------------------------
 log "ready: $venv/bin/physeme, $build/workers/physeme-worker"

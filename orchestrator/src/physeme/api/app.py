@@ -24,9 +24,11 @@ from physeme.api.errors import install_error_handlers
 from physeme.api.metrics import Metrics, MetricsMiddleware
 from physeme.api.middleware import BodySizeLimitMiddleware
 from physeme.api.progress import ProgressCache
-from physeme.api.routes import catalog, jobs, ops
+from physeme.api.routes import catalog, jobs, ops, physemes
 from physeme.api.settings import ApiSettings
 from physeme.store import StoreSettings, make_engine, make_session_factory
+from physeme.web import UI_PATH, static_files
+from physeme.web import router as dashboard_router
 
 
 def _read_engine(engine: Engine, store_settings: StoreSettings) -> Engine:
@@ -93,6 +95,9 @@ def create_app(
     app.include_router(jobs.router)
     app.include_router(catalog.router)
     app.include_router(ops.router)
+    app.include_router(physemes.router)
+    app.include_router(dashboard_router)
+    app.mount(UI_PATH, static_files(), name="ui")
     # Added last = outermost: the size limit runs before anything reads the body, and the
     # metrics see every answer, 413s included.
     if settings.cors_origins:

@@ -284,3 +284,40 @@ class HealthPublic(BaseModel):
     database: Literal["ok", "unreachable"]
     migration: MigrationPublic | None = Field(description="Null when the database is unreachable.")
     message: str | None = Field(default=None, description="What is wrong, when not ok.")
+
+
+class PhoneStatisticsPublic(BaseModel):
+    """How many physemes a set has for one phone, and how long and good they are."""
+
+    phone: str = Field(description="Festival phone code (pau: silence).")
+    count: int
+    mean_duration_s: float = Field(description="Mean body duration, seconds.")
+    mean_quality: float = Field(description="Mean quality in [0, 1] (1: a perfect fit).")
+
+
+class PhysemeSetPublic(BaseModel):
+    """A version of the physeme store."""
+
+    id: int
+    version: int
+    state: str = Field(description="building, validated, current, failed or retired.")
+    source: str = Field(description="Where its takes came from.")
+    source_job_ids: list[int]
+    record_count: int = Field(description="Physemes in the set.")
+    take_count: int
+    phone_count: int = Field(description="Distinct phones.")
+    created_at: datetime
+    switched_at: datetime | None = Field(description="When it last became current.")
+
+
+class PhysemeStorePublic(BaseModel):
+    """A set with its per-phone statistics (by default the current one)."""
+
+    set: PhysemeSetPublic
+    phones: list[PhoneStatisticsPublic]
+
+
+class PhysemeSetListPublic(BaseModel):
+    """Every set, newest version first."""
+
+    items: list[PhysemeSetPublic]

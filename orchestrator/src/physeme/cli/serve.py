@@ -71,5 +71,12 @@ def serve_command(
         highlight=False,
     )
     api = create_app(settings, engine=engine, store_settings=store_settings)
-    uvicorn.run(api, host=settings.host, port=settings.port, log_level=log_level)
+    uvicorn.run(
+        api,
+        host=settings.host,
+        port=settings.port,
+        log_level=log_level,
+        # An open dashboard tab holds an event stream; do not wait on it forever.
+        timeout_graceful_shutdown=5,
+    )
     engine.dispose()
