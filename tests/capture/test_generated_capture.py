@@ -38,7 +38,7 @@ def test_speech_signal_drives_the_face(
     assert list(take.muscle_names) == model.muscle_names
     # The first frames of "peep": rest, then the lips start closing for the /p/.
     frames = slice(0, 8)
-    markers, failed = forward_markers(
+    markers, failed, lip_gap = forward_markers(
         worker, model, take.activations[frames], take.jaw[frames]
     )
     assert failed == 0
@@ -49,6 +49,9 @@ def test_speech_signal_drives_the_face(
     )  # frame 0: a small resting tone
     motion = np.linalg.norm(markers[-1] - rest, axis=1)
     assert motion.max() > 0.05
+    # The lips start closing for the /p/: the gap shrinks from its rest value.
+    assert lip_gap.shape == (8,)
+    assert lip_gap[-1] < lip_gap[0]
 
 
 def test_head_motion_is_rigid_and_smooth() -> None:

@@ -17,9 +17,9 @@ from physeme.physemes import Physeme
 from physeme.synth.basis import ShapeBasis, compute_basis
 from physeme.synth.outputs import read_displacement_map, read_obj_vertices
 from physeme.synth.pipeline import SynthOptions, SynthResult, synthesize, to_world
-from physeme.synth.simulate import simulate
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker import WorkerProcess
+from physeme.worker.simulate import simulate
 
 _spec = importlib.util.spec_from_file_location(
     "synth_helpers", Path(__file__).with_name("helpers.py")

@@ -26,12 +26,14 @@ import numpy as np
 import numpy.typing as npt
 
 from physeme.capture.c3d import write_c3d
-from physeme.capture.speech import SpeechTake, generate_speech_takes
+from physeme.capture.speech import FRAME_RATE_HZ, SpeechTake, generate_speech_takes
 from physeme.capture.take import MarkerTake
 from physeme.errors import PhysemeError
 from physeme.model.bundle import ModelBundle, read_bundle
+from physeme.model.lips import LipGap
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker import WorkerProcess
+from physeme.worker.simulate import simulate
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -44,6 +46,11 @@ class CaptureOptions:
         corpus_size: "demo" (38 words × 2) or "full" (144 words × 3).
         max_takes: Use only the first N corpus takes (None = all), for quick runs.
         include_heldout: Also simulate the held-out words (ground truth for synthesis).
+        words: Only the corpus takes of these words (None: all).
+        heldout: Only these held-out words (None: all).
+        rate_hz: Capture rate: 120 Hz (the speech signals' own rate) or a divisor of it
+            (60, 40, 30 ...): every k-th sample of the 120 Hz signals, which is exactly
+            the signal at that rate.
         noise_mm: Standard deviation of the per-axis marker noise, mm (0.3–0.5 is
             typical of optical systems).
         head_rotation_deg: Amplitude of the smooth rigid head rotation, degrees.
@@ -55,6 +62,9 @@ class CaptureOptions:
     corpus_size: Literal["demo", "full"] = "demo"
     max_takes: int | None = None
     include_heldout: bool = True
+    words: tuple[str, ...] | None = None
+    heldout: tuple[str, ...] | None = None
+    rate_hz: float = 120.0
     noise_mm: float = 0.4
     head_rotation_deg: float = 3.0
     head_translation_mm: float = 5.0
@@ -77,13 +87,20 @@ class GeneratedTake:
     failed_frames: int
 
 
+def jaw_to_worker(jaw_deg_mm: FloatArray) -> FloatArray:
+    """(F, 3) opening (deg), slides (mm) → the worker's units: rad, m, m."""
+    return np.column_stack(
+        [np.radians(jaw_deg_mm[:, 0]), jaw_deg_mm[:, 1] * 1e-3, jaw_deg_mm[:, 2] * 1e-3]
+    )
+
+
 def forward_markers(
     worker: WorkerProcess,
     model: ModelBundle,
     activations: FloatArray,
     jaw_deg_mm: FloatArray,
     on_frame: Callable[[int], None] | None = None,
-) -> tuple[FloatArray, int]:
+) -> tuple[FloatArray, int, FloatArray]:
     """Quasistatic marker trajectories for an activation and jaw signal.
 
     Args:
@@ -91,34 +108,17 @@ def forward_markers(
         jaw_deg_mm: F × 3: opening (degrees), left and right condyle slide (mm).
 
     Returns:
-        (F × #markers × 3 marker positions in mm in the model frame, failed frames).
+        (F × #markers × 3 marker positions in mm in the model frame, failed frames,
+        F lip gaps in mm — see :class:`~physeme.model.lips.LipGap`; NaN when the model
+        has no stomion landmark).
     """
-    if activations.shape[1] != len(model.muscle_names):
-        raise PhysemeError(
-            f"signal has {activations.shape[1]} muscles; the model has {len(model.muscle_names)}"
-        )
-    jaw = np.column_stack(
-        [np.radians(jaw_deg_mm[:, 0]), jaw_deg_mm[:, 1] * 1e-3, jaw_deg_mm[:, 2] * 1e-3]
-    )
-    request = pb.Forward(
-        frames=[
-            pb.ForwardInput(activations=a.tolist(), jaw=j.tolist())
-            for a, j in zip(activations, jaw, strict=True)
-        ]
-    )
-    markers = np.empty((len(activations), len(model.marker_names), 3))
-    failed = 0
-    for reply in worker.stream(request, is_last=lambda r: r.HasField("forward_done")):
-        if reply.HasField("forward_done"):
-            failed = reply.forward_done.failed_frames
-            break
-        frame = reply.forward_frame
-        markers[frame.frame] = (
-            np.frombuffer(frame.marker_positions, dtype=np.float64).reshape(-1, 3) * 1e3
-        )
-        if on_frame is not None:
-            on_frame(frame.frame)
-    return markers, failed
+    run = simulate(worker, model, activations, jaw_to_worker(jaw_deg_mm), on_frame)
+    try:
+        lips = LipGap.of(model).on_skin(run.skin.node_ids)
+        gap = lips.gap_mm(run.skin_mm)
+    except PhysemeError:
+        gap = np.full(run.frame_count, np.nan)
+    return run.markers_mm, int((~run.converged).sum()), gap
 
 
 def _rotation(axis_angle: FloatArray) -> FloatArray:
@@ -175,6 +175,14 @@ def _report(progress: Callable[[str, int, int], None], name: str, total: int, fr
     progress(name, frame + 1, total)
 
 
+def _stride(rate_hz: float) -> int:
+    """Samples of the 120 Hz speech signals per capture frame."""
+    stride = FRAME_RATE_HZ / rate_hz
+    if rate_hz <= 0 or abs(stride - round(stride)) > 1e-9:
+        raise PhysemeError(f"capture rate {rate_hz} Hz must divide {FRAME_RATE_HZ:g} Hz")
+    return round(stride)
+
+
 def generate_capture(
     out: Path,
     model_path: Path,
@@ -195,12 +203,15 @@ def generate_capture(
     rng = np.random.default_rng(options.seed)
     model = read_bundle(model_path)
     speech_dir = out / "speech"
+    stride = _stride(options.rate_hz)
     speech: list[SpeechTake] = generate_speech_takes(
         speech_dir,
         corpus_size=options.corpus_size,
         seed=options.seed,
         plot=False,
         include_heldout=options.include_heldout,
+        words=options.words,
+        heldout=options.heldout,
     )
     corpus = [s for s in speech if s.split == "corpus"]
     heldout = [s for s in speech if s.split == "heldout"]
@@ -214,16 +225,17 @@ def generate_capture(
     try:
         process.request(pb.LoadModel(path=str(model.path)))
         for take in [*corpus, *heldout]:
-            frames = len(take.activations)
+            activations, jaw = take.activations[::stride], take.jaw[::stride]
+            frames = len(activations)
             on_frame = (
                 None
                 if progress is None
                 else functools.partial(_report, progress, take.name, frames)
             )
-            clean, failed = forward_markers(process, model, take.activations, take.jaw, on_frame)
+            clean, failed, lip_gap = forward_markers(process, model, activations, jaw, on_frame)
             transforms = head_motion(
                 frames,
-                take.rate_hz,
+                options.rate_hz,
                 options.head_rotation_deg,
                 options.head_translation_mm,
                 rng,
@@ -233,7 +245,7 @@ def generate_capture(
             moved += transforms[:, None, :3, 3]
             noisy = moved + rng.normal(0.0, options.noise_mm, size=moved.shape)
             noisy[
-                occlusion_gaps(frames, noisy.shape[1], options.gap_fraction, take.rate_hz, rng)
+                occlusion_gaps(frames, noisy.shape[1], options.gap_fraction, options.rate_hz, rng)
             ] = np.nan
             folder = out / take.split
             folder.mkdir(parents=True, exist_ok=True)
@@ -241,7 +253,7 @@ def generate_capture(
             marker_take = MarkerTake(
                 positions=noisy,
                 marker_names=tuple(model.marker_names),
-                rate_hz=take.rate_hz,
+                rate_hz=options.rate_hz,
                 source_units="mm",
             )
             write_c3d(marker_take, stem.with_suffix(".c3d"))
@@ -254,12 +266,13 @@ def generate_capture(
             truth = stem.with_suffix(".truth.npz")
             np.savez_compressed(
                 truth,
-                activations=take.activations,
-                jaw_deg_mm=take.jaw,
+                activations=activations,
+                jaw_deg_mm=jaw,
                 head_transforms_mm=transforms,
                 markers_model_mm=clean,
+                lip_gap_mm=lip_gap,
                 muscle_names=np.array(model.muscle_names),
-                rate_hz=take.rate_hz,
+                rate_hz=options.rate_hz,
             )
             written.append(
                 GeneratedTake(

@@ -97,6 +97,17 @@ def generate_command(
         int | None, typer.Option(min=1, help="Only the first N corpus takes.")
     ] = None,
     heldout: Annotated[bool, typer.Option(help="Also simulate the held-out words.")] = True,
+    word: Annotated[
+        list[str] | None,
+        typer.Option(help="Only the corpus takes of this word (repeatable; default: all)."),
+    ] = None,
+    heldout_word: Annotated[
+        list[str] | None,
+        typer.Option(help="Only this held-out word (repeatable; default: all)."),
+    ] = None,
+    rate: Annotated[
+        float, typer.Option(help="Capture rate, Hz: 120 or a divisor of it (60, 40, 30).")
+    ] = 120.0,
     noise_mm: Annotated[
         float, typer.Option(min=0.0, max=5.0, help="Marker noise σ per axis, mm.")
     ] = 0.4,
@@ -123,6 +134,9 @@ def generate_command(
         corpus_size=size,
         max_takes=max_takes,
         include_heldout=heldout,
+        words=tuple(word) if word else None,
+        heldout=tuple(heldout_word) if heldout_word else None,
+        rate_hz=rate,
         noise_mm=noise_mm,
         seed=seed,
     )
@@ -161,35 +175,16 @@ def import_command(
     a one-line error and nothing is stored), its arrays written content-addressed under
     the store's data folder, and the capture and its takes recorded in the database.
     Importing the same files again returns the existing capture."""
-    import hashlib
-
-    from physeme.capture.arrays import write_take_arrays
+    from physeme.jobs.intake import import_capture_files
     from physeme.store import StoreSettings, make_session_factory
-    from physeme.store.catalog import TakeSpec, register_capture
 
-    takes = [(path, read_markers(path)) for path in files]  # all read before anything is stored
-    settings = StoreSettings()
     engine = open_store(store_url)
-    array_dir = settings.data_dir / "takes"
-    specs = []
-    for path, take in takes:
-        stored = write_take_arrays(take, array_dir)
-        specs.append(
-            TakeSpec(
-                name=path.stem,
-                content_hash=stored.sha256,
-                path=str(stored.path),
-                frame_count=take.n_frames,
-                rate_hz=take.rate_hz,
-                marker_count=take.n_markers,
-            )
-        )
-    content_hash = hashlib.sha256("".join(s.content_hash for s in specs).encode()).hexdigest()
-    capture_name = name or files[0].resolve().parent.name
     with make_session_factory(engine).begin() as session:
-        capture, created = register_capture(
-            session, name=capture_name, content_hash=content_hash, path=str(array_dir), takes=specs
+        imported = import_capture_files(
+            session, files, StoreSettings().data_dir / "takes", name=name
         )
+        capture, created, specs = imported.capture, imported.created, imported.takes
+        capture_name = capture.name
         result = {
             "capture_id": capture.id,
             "name": capture.name,

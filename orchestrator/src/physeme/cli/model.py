@@ -143,22 +143,13 @@ def register_command(
 ) -> None:
     """Record a built model bundle in the store so jobs can use it (by id or content hash).
     The bundle is verified (manifest hash) first; registering it again is a no-op."""
+    from physeme.jobs.intake import register_bundle
     from physeme.store import make_session_factory
-    from physeme.store.catalog import register_model
 
     model = read_bundle(bundle)
     engine = open_store(store_url)
     with make_session_factory(engine).begin() as session:
-        row, created = register_model(
-            session,
-            name=name or bundle.resolve().name,
-            content_hash=model.sha256,
-            path=str(bundle.resolve()),
-            node_count=len(model.nodes_m),
-            element_count=len(model.tets),
-            muscle_count=len(model.muscle_names),
-            marker_count=len(model.marker_names),
-        )
+        row, created = register_bundle(session, bundle, name)
         model_id = row.id
     engine.dispose()
     verb = "registered" if created else "already registered as"

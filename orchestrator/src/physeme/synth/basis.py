@@ -27,8 +27,8 @@ import numpy.typing as npt
 
 from physeme.errors import PhysemeError
 from physeme.model.bundle import ModelBundle
-from physeme.synth.simulate import SimulatedSequence, SkinMesh, simulate
 from physeme.worker.process import WorkerProcess
+from physeme.worker.simulate import SimulatedSequence, SkinMesh, simulate
 
 FloatArray = npt.NDArray[np.float64]
 

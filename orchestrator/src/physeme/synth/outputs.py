@@ -28,7 +28,7 @@ import numpy.typing as npt
 import OpenEXR
 
 from physeme.model.render import VIEWS, draw_skin
-from physeme.synth.simulate import SkinMesh
+from physeme.worker.simulate import SkinMesh
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]

@@ -45,9 +45,9 @@ from physeme.synth.outputs import (
     write_usd,
 )
 from physeme.synth.select import AnnealOptions, Selection, select_physemes
-from physeme.synth.simulate import SimulatedSequence, simulate
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker.process import WorkerProcess
+from physeme.worker.simulate import SimulatedSequence, SkinMesh, simulate
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -104,6 +104,7 @@ class SynthResult:
         jaw: (F, 3) rad, m, m.
         head_poses: (F, 4, 4) head → world, metres.
         preview_markers_mm, preview_skin_mm: The linear preview.
+        skin: The skin mesh of the ``*_skin_mm`` arrays.
         simulated: The forward simulation, or None.
         report: The JSON report (also written as ``report.json``).
         out: The output folder.
@@ -118,6 +119,7 @@ class SynthResult:
     head_poses: FloatArray
     preview_markers_mm: FloatArray
     preview_skin_mm: FloatArray
+    skin: SkinMesh
     simulated: SimulatedSequence | None
     report: dict[str, Any]
     out: Path
@@ -316,6 +318,7 @@ def synthesize(
         head_poses=poses,
         preview_markers_mm=preview_markers,
         preview_skin_mm=preview_skin,
+        skin=basis.skin,
         simulated=simulated,
         report=report,
         out=out,

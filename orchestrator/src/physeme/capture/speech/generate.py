@@ -37,7 +37,7 @@ import dataclasses
 import json
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Final, Literal
@@ -270,6 +270,8 @@ def generate_speech_takes(
     *,
     repetitions: int | None = None,
     include_heldout: bool = True,
+    words: Collection[str] | None = None,
+    heldout: Sequence[str] | None = None,
     variation: Variation = DEFAULT_VARIATION,
     workers: int = 2,
     plot: bool = True,
@@ -283,6 +285,8 @@ def generate_speech_takes(
         seed: Seeds the per-take speaking rate, pitch and signal variation.
         repetitions: Repetitions of each corpus word; default by size.
         include_heldout: Also make the held-out words' takes (``out_dir/heldout``).
+        words: Only the corpus takes of these words (None: every word of the size).
+        heldout: Which held-out words (None: all of them, when ``include_heldout``).
         variation: Size of the per-take signal variation.
         workers: Syntheses run in parallel (each is its own process).
         plot: Write ``out_dir/preview.png`` of the corpus take with the most phones.
@@ -297,7 +301,18 @@ def generate_speech_takes(
     """
     started = time.perf_counter()
     out = Path(out_dir)
-    corpus = speech_corpus(corpus_size, repetitions=repetitions, heldout=_heldout(include_heldout))
+    chosen_heldout = (
+        (tuple(heldout) if heldout is not None else _heldout(True)) if include_heldout else ()
+    )
+    corpus = speech_corpus(corpus_size, repetitions=repetitions, heldout=chosen_heldout)
+    if words is not None:
+        unknown = sorted(set(words) - {w.text for w in corpus.words})
+        if unknown:
+            raise ValueError(f"not words of the {corpus_size} corpus: {unknown}")
+        corpus = dataclasses.replace(
+            corpus,
+            takes=tuple(t for t in corpus.takes if t.split == "heldout" or t.word.text in words),
+        )
     for split in {take.split for take in corpus.takes}:
         (out / split).mkdir(parents=True, exist_ok=True)
     target_arrays()  # build the targets (and the face's muscle list) once, up front
