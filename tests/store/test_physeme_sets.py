@@ -36,7 +36,7 @@ from physeme.store import (
     make_session_factory,
     upsert_frame_results,
 )
-from physeme.store.models import PhysemeRecord, PhysemeSet, PhysemeSetState
+from physeme.store.models import PhysemeRecord, PhysemeSet, PhysemeSetState, Take
 from physeme.store.physemes import (
     PhysemeSetStateError,
     SetValidation,
@@ -463,3 +463,50 @@ def test_rebuild_from_the_stores_completed_jobs(
         assert aa.has_head_motion
     again = rebuild(sessions, inputs, RebuildOptions(validation=LENIENT))
     assert again.status == "up_to_date"
+
+
+def test_rebuild_reads_the_labels_stored_with_the_takes(
+    sessions: sessionmaker[Session], seeded: Any, tmp_path: Path
+) -> None:
+    word = [("pau", 0.05), ("m", 0.08), ("aa", 0.1), ("pau", 0.1)]
+    take, timeline = synthetic_take("x", word, rate_hz=120.0, muscles=4)
+    with sessions.begin() as session:
+        job, _ = create_job(
+            session,
+            idempotency_key="inverse-stored-labels",
+            kind="inverse",
+            model_id=seeded.model_id,
+            take_ids=seeded.take_ids,
+        )
+        upsert_frame_results(
+            session,
+            [
+                FrameRow(
+                    job_id=job.id, take_id=seeded.take_ids[0], frame=f,
+                    status=FrameStatus.CONVERGED,
+                    activations=take.activations[min(f, take.frame_count - 1)],
+                    jaw=take.jaw[min(f, take.frame_count - 1)].astype(np.float64),
+                    head_pose=None, marker_rms_mm=0.5, marker_max_mm=None,
+                    lm_iterations=3, newton_iterations=9, seconds=0.1,
+                )
+                for f in range(40)
+            ],
+        )  # fmt: skip
+        transition(job, JobState.RUNNING)
+        transition(job, JobState.COMPLETED)
+        stored = session.get(Take, seeded.take_ids[0])
+        assert stored is not None
+        stored.phones = timeline.model_dump(mode="json")
+    with sessions() as session:
+        inputs = inputs_from_store(session)
+    (only,) = inputs.takes
+    assert only.signals.take == "session-1/take-0" and only.timeline == timeline
+    # A labels folder overrides what is stored (a hand correction).
+    corrected = synthetic_take(
+        "x", [("pau", 0.06), ("m", 0.07), ("aa", 0.1), ("pau", 0.1)]
+    )[1]
+    (tmp_path / "labels").mkdir()
+    write_timeline_json(tmp_path / "labels" / "take-0.json", corrected)
+    with sessions() as session:
+        (overridden,) = inputs_from_store(session, tmp_path / "labels").takes
+    assert overridden.timeline == corrected

@@ -166,6 +166,13 @@ def import_command(
     name: Annotated[
         str | None, typer.Option(help="Capture name (default: the first file's folder).")
     ] = None,
+    labels: Annotated[
+        Path | None,
+        typer.Option(
+            help="Folder of phone labels <take>.TextGrid|json|lab (default: beside each file).",
+            file_okay=False,
+        ),
+    ] = None,
     store_url: StoreUrl = None,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
@@ -173,15 +180,17 @@ def import_command(
 ) -> None:
     """Import takes into the capture store: each file is read and checked (a bad file is
     a one-line error and nothing is stored), its arrays written content-addressed under
-    the store's data folder, and the capture and its takes recorded in the database.
-    Importing the same files again returns the existing capture."""
+    the store's data folder, and the capture and its takes recorded in the database with
+    their phone labels (<take>.TextGrid, .json or .lab beside the file, or in --labels),
+    which the physeme rebuild reads. Importing the same files again returns the existing
+    capture."""
     from physeme.jobs.intake import import_capture_files
     from physeme.store import StoreSettings, make_session_factory
 
     engine = open_store(store_url)
     with make_session_factory(engine).begin() as session:
         imported = import_capture_files(
-            session, files, StoreSettings().data_dir / "takes", name=name
+            session, files, StoreSettings().data_dir / "takes", name=name, labels=labels
         )
         capture, created, specs = imported.capture, imported.created, imported.takes
         capture_name = capture.name
@@ -195,6 +204,7 @@ def import_command(
                     "frames": s.frame_count,
                     "markers": s.marker_count,
                     "sha256": s.content_hash,
+                    "phones": None if s.phones is None else len(s.phones),
                 }
                 for s in specs
             ],

@@ -3,9 +3,10 @@
 These commands open the database themselves (``--store-url`` / ``PHYSEME_STORE_URL``,
 default: the SQLite file in the physeme data folder), like ``physeme token``.
 
-The store does not hold phone labels yet, so ``rebuild`` reads them from a folder:
-either ``--labels DIR`` beside the completed jobs' frame results in the store, or
-``--source DIR`` with everything in files (per take ``NAME.npz`` + ``NAME.json``).
+By default ``rebuild`` reads the completed inverse jobs' frame results from the store
+with the phone labels stored with their takes (imported beside the marker files);
+``--labels DIR`` overrides labels (hand corrections), ``--source DIR`` reads everything
+from files instead (per take ``NAME.npz`` + ``NAME.json``).
 The heavy imports (numpy, torch, SQLAlchemy) happen inside the commands, so that
 ``physeme --help`` stays fast.
 """
@@ -47,8 +48,8 @@ def rebuild_command(
     labels: Annotated[
         Path | None,
         typer.Option(
-            help="Read the completed jobs' frame results from the store and the phone labels "
-            "from this folder (LABELS/<capture>/<take>.json or LABELS/<take>.json).",
+            help="Phone labels that override those stored with the takes (e.g. corrected "
+            "by hand): LABELS/<capture>/<take>.json|TextGrid|lab or LABELS/<take>.<ext>.",
             file_okay=False,
             show_default=False,
         ),
@@ -100,8 +101,8 @@ def rebuild_command(
     from physeme.store import make_session_factory
     from physeme.store.physemes import SetValidation
 
-    if (source is None) == (labels is None):
-        raise typer.BadParameter("give exactly one of --source DIR or --labels DIR")
+    if source is not None and labels is not None:
+        raise typer.BadParameter("give --source DIR or --labels DIR, not both")
     options = RebuildOptions(
         extract=ExtractOptions(max_lead_s=max_lead_s, residual_reference_mm=residual_reference_mm),
         validation=SetValidation(
@@ -121,7 +122,6 @@ def rebuild_command(
             if source is not None:
                 inputs = inputs_from_directory(source)
             else:
-                assert labels is not None
                 with sessions() as session:
                     inputs = inputs_from_store(session, labels)
             if not inputs.takes:

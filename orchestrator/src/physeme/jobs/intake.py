@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 from collections.abc import Sequence
 from pathlib import Path
 
 from sqlalchemy.orm import Session
 
+from physeme.align.files import LABEL_SUFFIXES, read_timeline
+from physeme.align.phones import PhoneTimeline
 from physeme.capture.arrays import write_take_arrays
 from physeme.capture.readers import read_markers
 from physeme.model.bundle import read_bundle
@@ -46,21 +49,44 @@ class ImportedCapture:
     takes: tuple[TakeSpec, ...]
 
 
-def import_capture_files(
-    session: Session, files: Sequence[Path], array_dir: Path, name: str | None = None
-) -> ImportedCapture:
-    """Reads every marker file (C3D, TRC, CSV) — all before anything is stored, so a bad
-    file stores nothing — writes each take's arrays content-addressed under
-    ``array_dir`` and records the capture (named ``name`` or the first file's folder).
+def take_labels(marker_file: Path, labels: Path | None = None) -> PhoneTimeline | None:
+    """A take's phone labels: ``<stem>.TextGrid|.json|.lab`` in ``labels`` if given, else
+    beside the marker file; None when there is none.
 
     Raises:
-        CaptureError: A file cannot be read or fails its checks.
+        LabelError: A label file exists but cannot be read.
+    """
+    for folder in ([labels] if labels is not None else []) + [marker_file.parent]:
+        for suffix in LABEL_SUFFIXES:
+            candidate = folder / f"{marker_file.stem}{suffix}"
+            if candidate.is_file():
+                return read_timeline(candidate)
+    return None
+
+
+def import_capture_files(
+    session: Session,
+    files: Sequence[Path],
+    array_dir: Path,
+    name: str | None = None,
+    labels: Path | None = None,
+) -> ImportedCapture:
+    """Reads every marker file (C3D, TRC, CSV) and its phone labels (see
+    :func:`take_labels`) — all before anything is stored, so a bad file stores nothing —
+    writes each take's arrays content-addressed under ``array_dir`` and records the
+    capture (named ``name`` or the first file's folder) with the labels of each take.
+    The labels are part of the capture's identity: corrected labels import as a new
+    capture.
+
+    Raises:
+        CaptureError: A marker file cannot be read or fails its checks.
+        LabelError: A label file cannot be read.
     """
     if not files:
         raise ValueError("no marker files given")
-    takes = [(path, read_markers(path)) for path in files]
+    takes = [(path, read_markers(path), take_labels(path, labels)) for path in files]
     specs = []
-    for path, take in takes:
+    for path, take, timeline in takes:
         stored = write_take_arrays(take, array_dir)
         specs.append(
             TakeSpec(
@@ -70,9 +96,15 @@ def import_capture_files(
                 frame_count=take.n_frames,
                 rate_hz=take.rate_hz,
                 marker_count=take.n_markers,
+                phones=None if timeline is None else timeline.model_dump(mode="json"),
             )
         )
-    content_hash = hashlib.sha256("".join(s.content_hash for s in specs).encode()).hexdigest()
+    identity = hashlib.sha256()
+    for spec in specs:
+        identity.update(spec.content_hash.encode())
+        if spec.phones is not None:
+            identity.update(json.dumps(spec.phones, sort_keys=True).encode())
+    content_hash = identity.hexdigest()
     capture, created = register_capture(
         session,
         name=name or files[0].resolve().parent.name,

@@ -1,11 +1,12 @@
 """Where a rebuild's inputs come from: the store's completed jobs, or a folder of files.
 
 **Store** (:func:`inputs_from_store`): the frame results of every completed ``inverse``
-job, per take the newest completed job that solved it. The store does not hold phone
-labels yet (a take's timeline lives with the imported capture), so the labels are read
-from a folder: ``LABELS/<capture>/<take>.<ext>`` or ``LABELS/<take>.<ext>``, ``ext`` one
-of ``json``, ``TextGrid``, ``lab`` (anything :func:`physeme.align.read_timeline` reads).
-A take without labels is skipped and reported. ``FrameResult.head_pose`` is read as the
+job, per take the newest completed job that solved it, with the phone labels the take
+was imported with (``physeme capture import`` reads ``<take>.TextGrid|.json|.lab``
+beside each marker file). A labels folder may override them (hand corrections):
+``LABELS/<capture>/<take>.<ext>`` or ``LABELS/<take>.<ext>``, ``ext`` one of ``json``,
+``TextGrid``, ``lab`` (anything :func:`physeme.align.read_timeline` reads). A take
+without labels is skipped and reported. ``FrameResult.head_pose`` is read as the
 head's pose (head → world), metres.
 
 **Folder** (:func:`inputs_from_directory`): per take ``NAME.npz`` with the arrays below
@@ -159,20 +160,22 @@ def inputs_from_directory(folder: Path | str) -> Inputs:
     return Inputs(takes=tuple(takes), source=f"directory {folder.resolve()}")
 
 
-def inputs_from_store(session: Session, labels: Path | str) -> Inputs:
-    """The frame results of the completed inverse jobs, with phone labels from a folder.
+def inputs_from_store(session: Session, labels: Path | str | None = None) -> Inputs:
+    """The frame results of the completed inverse jobs, with their takes' phone labels.
 
     Per take, the newest completed job (by finish time, then id) that solved it is read.
     Frames it has no result for count as failed (zero activations).
 
     Args:
         session: The caller's session (read only).
-        labels: The labels folder (see the module docs).
+        labels: A labels folder (see the module docs) whose files take precedence over
+            the labels stored with the takes (e.g. corrected by hand); None: the stored
+            labels only.
 
     Returns:
         The takes that have labels; the others are in ``skipped``.
     """
-    labels = Path(labels)
+    folder = None if labels is None else Path(labels)
     jobs = session.scalars(
         select(Job)
         .where(Job.kind == "inverse", Job.state == JobState.COMPLETED)
@@ -191,18 +194,26 @@ def inputs_from_store(session: Session, labels: Path | str) -> Inputs:
         if take is None:
             continue
         name = f"{take.capture.name}/{take.name}"
-        path = _find_labels(labels / take.capture.name, [take.name]) or _find_labels(
-            labels, [take.name]
+        path = (
+            None
+            if folder is None
+            else _find_labels(folder / take.capture.name, [take.name])
+            or _find_labels(folder, [take.name])
         )
-        if path is None:
-            skipped.append(f"{name}: no phone labels in {labels}")
-            _log.warning("take %s: no phone labels in %s, skipped", name, labels)
+        if path is not None:
+            timeline = _read_labels(path)
+        elif take.phones is not None:
+            timeline = PhoneTimeline.model_validate(take.phones)
+        else:
+            where = "stored with it" + ("" if folder is None else f" or in {folder}")
+            skipped.append(f"{name}: no phone labels {where}")
+            _log.warning("take %s: no phone labels %s, skipped", name, where)
             continue
         signals = _signals_from_results(session, job_id, take, name)
         if signals is None:
             skipped.append(f"{name}: job {job_id} has no frame results for it")
             continue
-        takes.append(TakeInput(signals=signals, timeline=_read_labels(path), job_id=job_id))
+        takes.append(TakeInput(signals=signals, timeline=timeline, job_id=job_id))
     takes.sort(key=lambda t: t.signals.take)
     return Inputs(takes=tuple(takes), source="store", skipped=tuple(sorted(skipped)))
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -56,6 +57,8 @@ class TakeSpec:
         frame_count: Frames in the take.
         rate_hz: Capture rate, frames per second.
         marker_count: Markers per frame.
+        phones: The take's phone timeline as JSON (``PhoneTimeline.model_dump``), if
+            labelled.
     """
 
     name: str
@@ -64,6 +67,7 @@ class TakeSpec:
     frame_count: int
     rate_hz: float
     marker_count: int
+    phones: list[dict[str, Any]] | None = None
 
 
 def register_capture(
@@ -86,6 +90,7 @@ def register_capture(
                 frame_count=t.frame_count,
                 rate_hz=t.rate_hz,
                 marker_count=t.marker_count,
+                phones=t.phones,
             )
             for t in takes
         ],

@@ -143,6 +143,11 @@ class Take(Base):
     frame_count: Mapped[int] = mapped_column(Integer)
     rate_hz: Mapped[float] = mapped_column(Float, comment="Capture rate, frames per second")
     marker_count: Mapped[int] = mapped_column(Integer)
+    phones: Mapped[list[dict[str, Any]] | None] = mapped_column(
+        JSON,
+        default=None,
+        comment="Phone timeline [{phone, start_s, end_s}], seconds from frame 0; null: none",
+    )
 
     capture: Mapped[Capture] = relationship(back_populates="takes")
 

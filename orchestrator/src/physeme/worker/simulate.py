@@ -73,8 +73,16 @@ class SimulatedSequence:
         return int(self.skin_mm.shape[0])
 
 
+#: Newton tolerances of :func:`forward_request`: the residual falls by 10⁶ per frame
+#: (or below 1e-8 N). Measured on the generated face (26.6k tets, a 120 Hz take), the
+#: markers agree with those of the worker's default 10⁸ to within 1 nm, for 16 % fewer
+#: Newton iterations.
+FORWARD_RELATIVE_TOLERANCE = 1e-6
+FORWARD_ABSOLUTE_TOLERANCE_N = 1e-8
+
+
 def forward_request(activations: FloatArray, jaw: FloatArray) -> pb.Forward:
-    """A ``Forward`` request for a signal.
+    """A ``Forward`` request for a signal (tolerances: see :data:`FORWARD_RELATIVE_TOLERANCE`).
 
     Args:
         activations: (F, muscles) in [0, 1], the model's muscle order.
@@ -90,7 +98,11 @@ def forward_request(activations: FloatArray, jaw: FloatArray) -> pb.Forward:
         frames=[
             pb.ForwardInput(activations=a.tolist(), jaw=j.tolist())
             for a, j in zip(np.asarray(activations, float), np.asarray(jaw, float), strict=True)
-        ]
+        ],
+        newton=pb.NewtonSettings(
+            relative_tolerance=FORWARD_RELATIVE_TOLERANCE,
+            absolute_tolerance=FORWARD_ABSOLUTE_TOLERANCE_N,
+        ),
     )
 
 
