@@ -154,3 +154,76 @@ def register_command(
     engine.dispose()
     verb = "registered" if created else "already registered as"
     console.print(f"{verb} model {model_id} ({model.sha256[:12]}…, {len(model.tets)} tets)")
+
+
+@app.command("import-artisynth")
+def import_artisynth_command(
+    directory: Annotated[
+        Path,
+        typer.Argument(
+            help="The ArtiSynth Badin face folder (face.node, face.elem, fibres, node sets)."
+        ),
+    ],
+    out: Annotated[Path, typer.Argument(help="Model bundle directory to write.")],
+    tets: Annotated[
+        int | None,
+        typer.Option(
+            min=1000,
+            max=5_000_000,
+            help="Re-mesh the boundary with TetGen at about this many tets (physeme-model "
+            "build). Default: split the original hexahedra and wedges into tets.",
+            show_default=False,
+        ),
+    ] = None,
+    quality: Annotated[
+        float,
+        typer.Option(min=1.1, help="With --tets: TetGen's radius-edge bound (lower = more tets)."),
+    ] = 3.0,
+    muscle_radius_mm: Annotated[
+        float, typer.Option(min=0.5, max=20.0, help="Tube radius around the fibres, mm.")
+    ] = 6.0,
+    seed: Annotated[int, typer.Option(help="Seed of the marker layout's jitter.")] = 0,
+    spec: Annotated[
+        Path | None,
+        typer.Option(help="With --tets: keep the anatomy spec given to the builder here."),
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Replace an existing bundle at OUT.")] = False,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """Import the ArtiSynth (Badin) FEM face of a real speaker as a model bundle.
+
+    11 left-side muscles from the fibre polylines, mirrored to the right (22), jaw
+    and fixed node sets from the attachment lists, the jaw frame from the mandible
+    mesh, ~300 skin markers; in Physeme's face frame (x left, y up, z forward,
+    metres). Without --tets the original 6,342 elements become ~37k tets on the
+    original 8,720 nodes; with --tets N the same boundary, muscles and node sets
+    are re-meshed by TetGen (at quality 3 the coarsest is ~92k tets).
+    """
+    from physeme.model.artisynth import import_artisynth
+
+    if spec is not None and tets is None:
+        raise PhysemeError("--spec needs --tets (the original elements need no anatomy spec)")
+    with console.status("importing the ArtiSynth face…"):
+        summary = import_artisynth(
+            directory,
+            out,
+            tets=tets,
+            radius_mm=muscle_radius_mm,
+            seed=seed,
+            spec_dir=spec,
+            overwrite=force,
+            quality=quality,
+        )
+    data = summary.as_dict()
+    if output is OutputFormat.json:
+        print_json(data)
+        return
+    console.print(
+        f"wrote {summary.bundle} ({summary.method}): {summary.tets} tets on {summary.nodes} "
+        f"nodes from {summary.source_elements} elements ({summary.source_wedges} wedges) on "
+        f"{summary.source_nodes} nodes; {summary.muscles} muscles, {summary.markers} markers "
+        f"({summary.rigid_markers} rigid), {summary.fixed_nodes} fixed and "
+        f"{summary.jaw_nodes} jaw nodes"
+    )
