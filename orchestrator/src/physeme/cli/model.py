@@ -156,6 +156,110 @@ def register_command(
     console.print(f"{verb} model {model_id} ({model.sha256[:12]}…, {len(model.tets)} tets)")
 
 
+@app.command("import-ict")
+def import_ict_command(
+    ict_dir: Annotated[
+        Path,
+        typer.Argument(
+            help="An ICT-FaceKit folder: generic_neutral_mesh.obj (and jawOpen.obj, whose "
+            "lower teeth give the jaw hinge)."
+        ),
+    ],
+    out: Annotated[Path, typer.Argument(help="Model bundle directory to write.")],
+    tets: Annotated[
+        int, typer.Option(min=1000, max=5_000_000, help="Resolution: about this many tets.")
+    ] = 30000,
+    spec: Annotated[
+        Path | None,
+        typer.Option(help="Where to write the anatomy spec (default: OUT-spec beside OUT)."),
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Replace an existing bundle at OUT.")] = False,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """Import the ICT-FaceKit head as a face model: anatomy spec + model bundle.
+
+    The skin is the ICT face (cut in front of the ears, above the neck; its vertices
+    are ICT vertices at their ICT positions, mm), the bone interface an inward offset
+    by the forensic soft-tissue depths, the mouth a slit through the lips, the lower
+    face's inner surface the jaw interface; the generated face's 39 muscles are placed
+    from the 68 landmarks; markers sit on ICT vertices and are named ict_<vertex id>,
+    so `physeme model fit-shape` can read targets off any ICT expression mesh. A
+    preview PNG is written into the spec directory.
+    """
+    from physeme.model.ict import import_ict
+
+    made = import_ict(ict_dir, out, target_tets=tets, spec_dir=spec, force=force)
+    summary = {
+        "bundle": str(made.bundle_dir),
+        "spec": str(made.spec_dir),
+        "tets": made.build.get("tets"),
+        "nodes": made.build.get("nodes"),
+        "muscles": len(made.face.spec.muscles),
+        "markers": len(made.face.spec.markers),
+        "skin_vertices": len(np.unique(made.face.skin_faces)),
+        "jaw_axis_point_mm": list(made.face.spec.jaw.tmj_axis_point),
+        "preview": str(made.preview),
+        "model_pb_sha256": made.build.get("model_pb_sha256"),
+    }
+    if output is OutputFormat.json:
+        print_json(summary)
+    else:
+        console.print(
+            f"wrote {out}: {summary['tets']} tets, {summary['muscles']} muscles, "
+            f"{summary['markers']} markers on ICT vertices; spec {made.spec_dir}, "
+            f"preview {made.preview}"
+        )
+
+
+@app.command("fit-shape")
+def fit_shape_command(
+    bundle: Annotated[
+        Path, typer.Argument(help="A model bundle imported by `physeme model import-ict`.")
+    ],
+    target: Annotated[
+        Path, typer.Argument(help="An ICT-topology OBJ (e.g. an ICT-FaceKit expression shape).")
+    ],
+    png: Annotated[
+        Path | None,
+        typer.Option(help="Where to write the picture (default: TARGET-fit.png here)."),
+    ] = None,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """Fit one static shape: muscle activations and jaw that best reproduce TARGET.
+
+    The markers' targets are TARGET's vertices at the markers' ICT ids (already in the
+    head frame); one inverse solve gives activations and jaw. Prints rms_mm (fit vs
+    target), displacement_rms_mm (target vs neutral), explained = 1 − rms/displacement
+    and the activations, and writes a PNG of the target, the fit and the per-marker error.
+    """
+    from physeme.model.fit import fit_shape
+
+    picture = png if png is not None else Path(f"{target.stem}-fit.png")
+    result = fit_shape(bundle, target, png=picture)
+    summary = result.summary()
+    if output is OutputFormat.json:
+        print_json(summary)
+        return
+    table = Table("quantity", "value")
+    for key in ("rms_mm", "max_error_mm", "displacement_rms_mm", "explained"):
+        table.add_row(key, f"{summary[key]:.3f}")
+    table.add_row("jaw opening (°)", f"{result.jaw_opening_deg:.2f}")
+    left, right = result.jaw_slide_mm
+    table.add_row("condyle slides (mm)", f"{left:.2f}, {right:.2f}")
+    table.add_row("status", f"{result.status} ({result.lm_iterations} LM iterations)")
+    console.print(table)
+    active = sorted(result.activations.items(), key=lambda kv: -kv[1])
+    console.print(
+        "activations: " + ", ".join(f"{k} {v:.2f}" for k, v in active if v >= 0.005)
+        or "activations: none above 0.005"
+    )
+    console.print(f"picture: {picture}")
+
+
 @app.command("import-artisynth")
 def import_artisynth_command(
     directory: Annotated[

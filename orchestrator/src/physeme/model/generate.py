@@ -22,6 +22,7 @@ mouth slit's walls are ``cavity``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -225,14 +226,25 @@ def _inner_regions(centroid_xy: FloatArray) -> npt.NDArray[np.int64]:
 # --- muscles -------------------------------------------------------------------
 
 
+#: Where a template point (x, y, depth) of the generated face's frame lies in a
+#: face: (x, y) in the generated face's plane (mm, stomion at the origin), depth
+#: 0 at the bone interface and 1 at the skin. The generated face itself uses
+#: :func:`point_in_flesh`; another face (an imported head) maps the plane onto
+#: itself through its landmarks.
+Placement = Callable[[float, float, float], Vec3]
+
+
 def _line(
-    start: tuple[float, float, float], end: tuple[float, float, float], samples: int = 10
+    start: tuple[float, float, float],
+    end: tuple[float, float, float],
+    samples: int = 10,
+    place: Placement = point_in_flesh,
 ) -> list[Vec3]:
     """A fibre from (x, y, depth) to (x, y, depth), following the flesh between them."""
     out: list[Vec3] = []
     for t in np.linspace(0.0, 1.0, samples):
         x, y, d = (s + t * (e - s) for s, e in zip(start, end, strict=True))
-        out.append(point_in_flesh(float(x), float(y), float(d)))
+        out.append(place(float(x), float(y), float(d)))
     return out
 
 
@@ -241,6 +253,7 @@ def _fan(
     end: tuple[float, float, float],
     spread_mm: float,
     count: int = 3,
+    place: Placement = point_in_flesh,
 ) -> list[list[Vec3]]:
     """Parallel fibres offset perpendicular to the muscle's line in the (x, y) plane."""
     dx, dy = end[0] - start[0], end[1] - start[1]
@@ -253,22 +266,29 @@ def _fan(
             _line(
                 (start[0] + o * nx, start[1] + o * ny, start[2]),
                 (end[0] + o * nx, end[1] + o * ny, end[2]),
+                place=place,
             )
         )
     return fibers
 
 
-def _curve(x: FloatArray, y: FloatArray, depth: float) -> list[Vec3]:
+def _curve(
+    x: FloatArray, y: FloatArray, depth: float, place: Placement = point_in_flesh
+) -> list[Vec3]:
     """A fibre through the (x, y) points at a constant fractional depth."""
-    return [point_in_flesh(float(a), float(b), depth) for a, b in zip(x, y, strict=True)]
+    return [place(float(a), float(b), depth) for a, b in zip(x, y, strict=True)]
 
 
 SIDES: tuple[tuple[Literal["left", "right"], float], ...] = (("left", 1.0), ("right", -1.0))
 
 
-def muscles() -> list[Muscle]:
-    """The 39 muscles of the generated face (15 bilateral pairs, 8 orbicularis oris
-    segments, procerus), origin → insertion in (x, y, depth) with depth 0 at bone."""
+def muscles(place: Placement = point_in_flesh) -> list[Muscle]:
+    """The 39 muscles of the muscle template (15 bilateral pairs, 8 orbicularis oris
+    segments, procerus), origin → insertion in (x, y, depth) with depth 0 at bone.
+
+    The template is written in the generated face's frame; ``place`` puts each
+    template point into a face (default: the generated face itself), so every face
+    model built by the project carries the same muscles with the same names."""
     out: list[Muscle] = []
     # (name, origin (x, y, depth), insertion, radius mm, fan spread mm) for the left side.
     pairs: list[
@@ -298,12 +318,12 @@ def muscles() -> list[Muscle]:
                     name=f"{name}_{side[0]}",
                     side=side,
                     radius_mm=radius,
-                    fibers=_fan(o, i, spread),
+                    fibers=_fan(o, i, spread, place=place),
                 )
             )
     angle = np.linspace(0.0, 2.0 * np.pi, 24)
     for side, sign in SIDES:
-        ring = _curve(sign * (32.0 + 16.0 * np.cos(angle)), 58.0 + 11.0 * np.sin(angle), 0.5)
+        ring = _curve(sign * (32.0 + 16.0 * np.cos(angle)), 58.0 + 11.0 * np.sin(angle), 0.5, place)
         out.append(
             Muscle(name=f"orbicularis_oculi_{side[0]}", side=side, radius_mm=3.0, fibers=[ring])
         )
@@ -317,6 +337,7 @@ def muscles() -> list[Muscle]:
                     sign * t * (MOUTH_HALF_WIDTH + 1.5),
                     ysign * (offset * (1 - 0.55 * t**2) + 0.8),
                     depth,
+                    place,
                 )
                 out.append(
                     Muscle(
@@ -331,7 +352,7 @@ def muscles() -> list[Muscle]:
             name="procerus",
             side="center",
             radius_mm=3.0,
-            fibers=_fan((0, 66, 0.3), (0, 86, 0.5), 6),
+            fibers=_fan((0, 66, 0.3), (0, 86, 0.5), 6, place=place),
         )
     )
     return out

@@ -1,0 +1,315 @@
+"""Fitting one static face shape with the physics: ``physeme model fit-shape``.
+
+:func:`fit_shape` takes a model imported from ICT-FaceKit (its markers are named
+``ict_<vertex id>``, :mod:`physeme.model.ict`) and any mesh with the ICT topology (an
+expression shape): the marker targets are that mesh's vertices at the markers' ids.
+The shape is already in the head frame (ICT expression shapes keep the skull still),
+so the model has no rigid markers and the worker takes the targets as they are. One
+``InvertShard`` frame solves muscle activations and the jaw (opening and condyle
+slides) from the rest state; a ``Forward`` at the solution gives the fitted markers
+and skin. Reported:
+
+* ``rms_mm``: RMS over the markers of |fit − target| (3-D distance);
+* ``displacement_rms_mm``: RMS of |target − neutral| (how far the shape moves them);
+* ``explained``: 1 − rms_mm / displacement_rms_mm (1 = perfect, 0 = no better than
+  staying neutral);
+* the activations, the jaw, the solver's status and iterations;
+
+and a PNG: the target, the fit, and the per-marker error.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from physeme.errors import PhysemeError
+from physeme.jobs.shard_run import EndKind, ShardEnd, iter_shard
+from physeme.jobs.slots import ModelWorker
+from physeme.jobs.tasks import ShardTask
+from physeme.model.bundle import ModelBundle, read_bundle
+from physeme.model.ict import marker_vertex_ids, read_obj, read_obj_vertices
+from physeme.settings import WorkerSettings
+from physeme.store.results import FrameRow
+from physeme.v1 import worker_pb2 as pb
+
+FloatArray = npt.NDArray[np.float64]
+
+#: InverseSettings of a single static shape. There is no previous frame, so the
+#: temporal terms only pull toward the rest state: keep them negligible (the worker
+#: reads 0 as "default", hence tiny values). The marker RMS bound is off: a poor fit
+#: is reported with its numbers, not refused.
+DEFAULT_SETTINGS: dict[str, Any] = {
+    "temporal_activation_weight": 1e-9,
+    "temporal_jaw_weight": 1e-9,
+    "small_activation_weight": 1e-3,
+    "jaw_prior_weight": 1e-6,
+    "max_lm_iterations": 40,
+    "max_marker_rms_mm": 1e4,
+}
+
+
+@dataclass(frozen=True)
+class ShapeFit:
+    """The fit of one target shape (lengths in mm)."""
+
+    target: Path
+    model: Path
+    rms_mm: float
+    max_error_mm: float
+    displacement_rms_mm: float
+    explained: float
+    activations: dict[str, float]
+    jaw_opening_deg: float
+    jaw_slide_mm: tuple[float, float]
+    status: str
+    lm_iterations: int
+    inverse_rms_mm: float | None
+    seconds: float
+    target_markers_mm: FloatArray
+    fit_markers_mm: FloatArray
+    neutral_markers_mm: FloatArray
+    fit_nodes_mm: FloatArray
+    png: Path | None = None
+
+    def summary(self) -> dict[str, Any]:
+        """The numbers, JSON-ready."""
+        return {
+            "target": str(self.target),
+            "model": str(self.model),
+            "rms_mm": self.rms_mm,
+            "max_error_mm": self.max_error_mm,
+            "displacement_rms_mm": self.displacement_rms_mm,
+            "explained": self.explained,
+            "status": self.status,
+            "lm_iterations": self.lm_iterations,
+            "inverse_rms_mm": self.inverse_rms_mm,
+            "jaw": {
+                "opening_deg": self.jaw_opening_deg,
+                "slide_left_mm": self.jaw_slide_mm[0],
+                "slide_right_mm": self.jaw_slide_mm[1],
+            },
+            "activations": self.activations,
+            "markers": len(self.target_markers_mm),
+            "seconds": self.seconds,
+            "png": str(self.png) if self.png is not None else None,
+        }
+
+
+def target_markers_mm(model: ModelBundle, target: Path) -> FloatArray:
+    """The marker targets (M × 3 mm, model marker order) read off an ICT-topology OBJ.
+
+    Raises:
+        IctError: the model's markers are not ICT vertex markers, or the OBJ is not
+            ICT topology.
+    """
+    ids = marker_vertex_ids(model.marker_names)
+    vertices = read_obj_vertices(target)
+    if ids.max(initial=-1) >= len(vertices):
+        raise PhysemeError(f"{target}: has no vertex {int(ids.max())} (a marker's id)")
+    result: FloatArray = vertices[ids]
+    return result
+
+
+def _solve(
+    worker: ModelWorker, model: ModelBundle, markers_mm: FloatArray, settings: dict[str, Any]
+) -> FrameRow:
+    task = ShardTask(
+        job_id=0,
+        shard_id=0,
+        take_id=0,
+        attempt=1,
+        holder="fit-shape",
+        model_path=str(model.path),
+        first_frame=0,
+        commit_start=0,
+        end=1,
+        markers_m=markers_mm[None] * 1e-3,
+        settings=settings,
+    )
+    rows: list[FrameRow] = []
+    end: ShardEnd | None = None
+    for event in iter_shard(worker, task, lambda: False):
+        if isinstance(event, ShardEnd):
+            end = event
+            break
+        rows.append(event)
+    if end is None or end.kind is not EndKind.COMPLETED or not rows:
+        raise PhysemeError(
+            f"the inverse solve failed: {end.message if end is not None else 'no result'}"
+        )
+    return rows[0]
+
+
+def _forward(
+    worker: ModelWorker, model: ModelBundle, activations: FloatArray, jaw: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """(markers M × 3, nodes N × 3) in mm at the equilibrium of (activations, jaw)."""
+    request = pb.Forward(
+        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=jaw.tolist())],
+        include_nodes=True,
+    )
+    markers: FloatArray | None = None
+    nodes: FloatArray | None = None
+    for reply in worker.process.stream(
+        request, is_last=lambda r: r.HasField("forward_done"), timeout_per_reply=600.0
+    ):
+        if reply.HasField("forward_frame"):
+            frame = reply.forward_frame
+            markers = np.frombuffer(frame.marker_positions, dtype="<f8").reshape(-1, 3) * 1e3
+            nodes = np.frombuffer(frame.node_positions, dtype="<f8").reshape(-1, 3) * 1e3
+        elif reply.forward_done.failed_frames:
+            raise PhysemeError("the forward solve at the fitted activations did not converge")
+    if markers is None or nodes is None:
+        raise PhysemeError("the worker sent no forward frame")
+    return markers, nodes
+
+
+def fit_shape(
+    bundle: Path,
+    target: Path,
+    png: Path | None = None,
+    settings: dict[str, Any] | None = None,
+    worker_settings: WorkerSettings | None = None,
+) -> ShapeFit:
+    """Fits the ICT-topology mesh ``target`` with the model ``bundle`` (see the module).
+
+    Args:
+        png: Where to write the picture (None: no picture).
+        settings: InverseSettings fields over :data:`DEFAULT_SETTINGS`.
+
+    Raises:
+        PhysemeError: unreadable model or target, not an ICT model, a failed solve.
+    """
+    started = time.perf_counter()
+    model = read_bundle(bundle)
+    target_mm = target_markers_mm(model, target)
+    neutral_mm = model.marker_positions_m() * 1e3
+    options = {**DEFAULT_SETTINGS, **(settings or {})}
+    worker = ModelWorker(worker_settings)
+    try:
+        worker.ensure_model(str(model.path))
+        row = _solve(worker, model, target_mm, options)
+        activations = np.asarray(row.activations, dtype=np.float64)
+        jaw = np.asarray(row.jaw, dtype=np.float64)
+        fit_mm, nodes_mm = _forward(worker, model, activations, jaw)
+    finally:
+        worker.close()
+    error = np.linalg.norm(fit_mm - target_mm, axis=1)
+    displacement = np.linalg.norm(target_mm - neutral_mm, axis=1)
+    rms = float(np.sqrt(np.mean(error**2)))
+    displacement_rms = float(np.sqrt(np.mean(displacement**2)))
+    explained = 1.0 - rms / displacement_rms if displacement_rms > 0 else float("nan")
+    result = ShapeFit(
+        target=target,
+        model=model.path,
+        rms_mm=rms,
+        max_error_mm=float(error.max()),
+        displacement_rms_mm=displacement_rms,
+        explained=explained,
+        activations={
+            name: float(a) for name, a in zip(model.muscle_names, activations, strict=True)
+        },
+        jaw_opening_deg=math.degrees(float(jaw[0])),
+        jaw_slide_mm=(float(jaw[1]) * 1e3, float(jaw[2]) * 1e3),
+        status=str(row.status),
+        lm_iterations=row.lm_iterations,
+        inverse_rms_mm=row.marker_rms_mm,
+        seconds=time.perf_counter() - started,
+        target_markers_mm=target_mm,
+        fit_markers_mm=fit_mm,
+        neutral_markers_mm=neutral_mm,
+        fit_nodes_mm=nodes_mm,
+    )
+    if png is not None:
+        render_fit(png, model, result)
+        result = ShapeFit(**{**result.__dict__, "png": png})
+    return result
+
+
+def _shaded(ax: Any, vertices: FloatArray, faces: npt.NDArray[np.int64], alpha: float) -> None:
+    """Front view of a triangle surface with Lambert shading, drawn back to front."""
+    from matplotlib.collections import PolyCollection
+
+    tri = vertices[faces]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
+    light = np.array([-0.55, 0.6, 0.6]) / np.linalg.norm([-0.55, 0.6, 0.6])
+    shade = np.clip(0.25 + 0.75 * (normals @ light), 0.12, 1.0)
+    order = np.argsort(tri[:, :, 2].mean(axis=1))
+    order = order[normals[order, 2] > 0]
+    colors = np.column_stack(
+        [0.93 * shade[order], 0.78 * shade[order], 0.68 * shade[order], np.full(len(order), alpha)]
+    )
+    ax.add_collection(
+        PolyCollection(list(tri[order][:, :, :2]), facecolors=colors, edgecolors="none")
+    )
+
+
+def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
+    """Three front views: the target (its face and markers), the fit (the model's skin at
+    the solution, markers), and the per-marker error (colour) with the target's
+    displacement (arrows)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(18, 7.5), dpi=100)
+    vertices, polygons = read_obj(fit.target)
+    target_mesh = vertices * 10.0
+    face = [p for p in polygons if all(v < 9409 for v in p)]
+    triangles = np.array(
+        [(p[0], p[k], p[k + 1]) for p in face for k in range(1, len(p) - 1)], dtype=np.int64
+    )
+    lo = fit.neutral_markers_mm.min(axis=0) - 15.0
+    hi = fit.neutral_markers_mm.max(axis=0) + 15.0
+    _shaded(axes[0], target_mesh, triangles, 1.0)
+    axes[0].scatter(*fit.target_markers_mm[:, :2].T, s=5, c="k", zorder=5)
+    axes[0].set_title(f"target: {fit.target.name}")
+    _shaded(axes[1], fit.fit_nodes_mm, model.skin_triangles, 1.0)
+    axes[1].scatter(*fit.fit_markers_mm[:, :2].T, s=5, c="tab:blue", zorder=5, label="fit")
+    axes[1].scatter(
+        *fit.target_markers_mm[:, :2].T, s=5, c="k", marker="x", zorder=5, label="target"
+    )
+    axes[1].legend(loc="lower right", fontsize=8)
+    axes[1].set_title(
+        f"fit: jaw {fit.jaw_opening_deg:.1f}°, "
+        + ", ".join(
+            f"{k} {v:.2f}" for k, v in sorted(fit.activations.items(), key=lambda kv: -kv[1])[:3]
+        ),
+        fontsize=9,
+    )
+    error = np.linalg.norm(fit.fit_markers_mm - fit.target_markers_mm, axis=1)
+    _shaded(axes[2], model.nodes_m * 1e3, model.skin_triangles, 0.35)
+    d = fit.target_markers_mm - fit.neutral_markers_mm
+    axes[2].quiver(
+        fit.neutral_markers_mm[:, 0], fit.neutral_markers_mm[:, 1], d[:, 0], d[:, 1],
+        angles="xy", scale_units="xy", scale=1.0, width=0.002, color="0.4",
+    )  # fmt: skip
+    points = axes[2].scatter(
+        *fit.neutral_markers_mm[:, :2].T, s=14, c=error, cmap="magma_r", zorder=5,
+        vmin=0.0, vmax=max(float(error.max()), 1e-6),
+    )  # fmt: skip
+    fig.colorbar(points, ax=axes[2], label="marker error (mm)", shrink=0.7)
+    axes[2].set_title(
+        f"error: RMS {fit.rms_mm:.2f} mm of {fit.displacement_rms_mm:.2f} mm moved, "
+        f"explained {fit.explained:.2f}",
+        fontsize=9,
+    )
+    for ax in axes:
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.set_xlabel("mm")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path

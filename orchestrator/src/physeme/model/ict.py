@@ -1,0 +1,1113 @@
+"""Importing the ICT-FaceKit head as an anatomy spec (and, through the builder, a model).
+
+:func:`import_ict` reads ``generic_neutral_mesh.obj`` of an ICT-FaceKit folder (cm,
+quads; x to the subject's left, y up, z forward — the generated face's axes) and
+writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
+
+* **skin**: the ICT face region (vertices 0–9408), cut in front of the ears, above
+  the neck and below the hairline, triangulated and coarsened by half-edge
+  collapses, so every skin vertex *is an ICT vertex* at its ICT position (mm);
+  the nostrils' insides (hidden from the front) are left out, and the eye openings,
+  the nostrils and the alar creases are closed by caps (free ``cavity`` faces; the
+  eyes' recessed);
+* **bone interface**: an inward offset of the skin: the skin smoothed until the
+  nose, lips and cheeks are gone (the mouth zipped shut for it), moved in along the
+  smoothed normals by the soft-tissue depth of the forensic tables (the generated
+  face's :func:`tissue_depth`: forehead 5 mm, lips 12–13, chin 11, buccal 20, ...;
+  at least ``min_thickness_mm`` of flesh everywhere), so the flesh is thick where the
+  face has features and thin over the forehead;
+* **mouth opening**: the lips' inner contour (the loop where the ICT mouth socket,
+  vertices 11248–13293, joins the face) goes through the shell as a slit; its walls
+  and the inner surface behind the lips are free (``cavity``), and behind the lips
+  the slit opens by ``mouth_opening_mm`` into the mouth. (The socket's own surface
+  is not meshed: the flesh ends at the lips' back, as in the generated face.)
+* **jaw interface**: the inner surface of the lower face (below the occlusal level,
+  outside the lips and outside a free band between the jaws at the sides, which here
+  reaches down over the mandible's body, ``jaw_free_below_mm``) is ``bone_jaw``;
+  above it ``bone_fixed`` (the generated face's rule). The hinge is the ICT rig's:
+  the lower teeth's rotation from the neutral mesh to ``jawOpen.obj`` when the folder
+  has it, else an anatomical estimate in front of the ears;
+* **muscles**: the generated face's 39-muscle template (:func:`generate.muscles`)
+  placed through a thin-plate-spline warp of the generated face's plane onto the ICT
+  face, fixed by the 68 Multi-PIE landmarks (template positions in
+  :data:`TEMPLATE_LANDMARKS`), each template depth interpolated between the bone
+  interface and the skin, the peak stress scaled by ``muscle_stress_scale``;
+* **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
+  (:func:`marker_vertex_ids` reads the ids back), so a marker target can be read off
+  any ICT-topology mesh (:func:`read_obj_vertices`).
+
+Everything is deterministic. Lengths in this module are millimetres unless a name
+says otherwise.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import math
+import re
+from collections import defaultdict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from scipy.interpolate import RBFInterpolator  # type: ignore[import-untyped]
+from scipy.spatial import cKDTree  # type: ignore[import-untyped]
+
+from physeme.errors import PhysemeError
+from physeme.model.generate import (
+    CHEEK_BAND,
+    MOUTH_HALF_WIDTH,
+    OCCLUSAL_Y,
+    _inner_regions,
+    muscles,
+    tissue_depth,
+)
+from physeme.model.spec import REGIONS, AnatomySpec, Jaw, Marker, Material, Vec3, write_spec
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+NEUTRAL_MESH = "generic_neutral_mesh.obj"
+ICT_VERTEX_COUNT = 26719
+FACE_VERTICES = (0, 9409)  # [first, end) of the face region
+MOUTH_SOCKET_VERTICES = (11248, 13294)
+CM_TO_MM = 10.0
+
+#: The 68 Multi-PIE landmarks as ICT vertex ids (0-based), in the standard order.
+LANDMARK_VERTICES: tuple[int, ...] = (
+    1225, 1888, 1052, 367, 1719, 1722, 2199, 1447, 966, 3661, 4390, 3927, 3924, 2608, 3272,
+    4088, 3443, 268, 493, 1914, 2044, 1401, 3615, 4240, 4114, 2734, 2509, 978, 4527, 4942,
+    4857, 1140, 2075, 1147, 4269, 3360, 1507, 1542, 1537, 1528, 1518, 1511, 3742, 3751,
+    3756, 3721, 3725, 3732, 5708, 5695, 2081, 0, 4275, 6200, 6213, 6346, 6461, 5518, 5957,
+    5841, 5702, 5711, 5533, 6216, 6207, 6470, 5517, 5966,
+)  # fmt: skip
+
+
+def _template_landmarks() -> FloatArray:
+    """Where the 68 landmarks lie on the generated face: (x, y) mm, stomion at 0.
+
+    Written from the generated face's anatomy (generate.py): mouth corners at
+    x = ±25 on the slit y = 0, labrale superius/inferius at y = 7/−8, subnasale 22,
+    pronasale 32, nasion 70, eyes centred at (±32, 58) 30 mm wide, brows ~22 mm
+    above the eyes, menton −50; the face contour runs over the zygomas (x ≈ ±67 at
+    the eyes) to the mandible's angle below the masseter (−63, −40) and the chin, so
+    that every template muscle lies inside it. Index 0 is on the subject's right (−x).
+    """
+    right_contour = [
+        (-67.0, 66.0), (-67.5, 46.0), (-67.5, 27.0), (-67.0, 8.0), (-65.0, -14.0),
+        (-63.0, -40.0), (-46.0, -48.5), (-24.0, -50.5),
+    ]  # fmt: skip
+    contour = right_contour + [(0.0, -51.0)] + [(-x, y) for x, y in reversed(right_contour)]
+    right_brow = [(-52.0, 75.0), (-44.0, 80.0), (-33.5, 82.5), (-22.0, 82.0), (-11.0, 80.0)]
+    brows = right_brow + [(-x, y) for x, y in reversed(right_brow)]
+    nose = [(0.0, 70.0), (0.0, 58.0), (0.0, 46.0), (0.0, 33.0)]
+    nostrils = [(-12.0, 23.0), (-6.0, 22.0), (0.0, 22.0), (6.0, 22.0), (12.0, 23.0)]
+    # Eye of the subject's right: outer corner, upper lid ×2, inner corner, lower lid ×2.
+    right_eye = [(-46.0, 58.0), (-40.0, 62.0), (-29.0, 62.5), (-18.0, 58.0),
+                 (-29.0, 55.0), (-40.0, 55.0)]  # fmt: skip
+    # Left eye in the Multi-PIE order: inner corner, upper ×2, outer corner, lower ×2.
+    left_eye = [(18.0, 58.0), (29.0, 62.5), (40.0, 62.0), (46.0, 58.0), (40.0, 55.0),
+                (29.0, 55.0)]  # fmt: skip
+    outer_lip = [
+        (-25.0, 0.0), (-17.0, 4.5), (-7.3, 7.5), (0.0, 7.0), (7.3, 7.5), (17.0, 4.5),
+        (25.0, 0.0), (18.0, -5.5), (10.3, -7.5), (0.0, -8.0), (-10.3, -7.5), (-18.0, -5.5),
+    ]  # fmt: skip
+    inner_lip = [
+        (-23.5, 0.0), (-10.0, 0.8), (0.0, 0.8), (10.0, 0.8), (23.5, 0.0), (10.7, -0.8),
+        (0.0, -0.8), (-10.7, -0.8),
+    ]  # fmt: skip
+    points = contour + brows + nose + nostrils + right_eye + left_eye + outer_lip + inner_lip
+    assert len(points) == 68
+    return np.array(points, dtype=np.float64)
+
+
+#: The 68 landmarks' (x, y) in the generated face's plane (see _template_landmarks).
+TEMPLATE_LANDMARKS: FloatArray = _template_landmarks()
+
+
+class IctError(PhysemeError):
+    """An ICT-FaceKit folder or mesh that cannot be imported or read."""
+
+
+# --- reading OBJ ------------------------------------------------------------------
+
+
+def read_obj(path: Path) -> tuple[FloatArray, list[list[int]]]:
+    """Vertices (as in the file) and polygons (0-based vertex indices) of an OBJ file.
+
+    Raises:
+        IctError: the file is missing or has no vertices.
+    """
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise IctError(f"{path}: cannot read ({err.strerror})") from err
+    vertices: list[list[float]] = []
+    faces: list[list[int]] = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        if line.startswith("v "):
+            parts = line.split()
+            try:
+                vertices.append([float(parts[1]), float(parts[2]), float(parts[3])])
+            except (IndexError, ValueError) as err:
+                raise IctError(f"{path}:{number}: bad vertex line {line!r}") from err
+        elif line.startswith("f "):
+            faces.append([int(token.split("/")[0]) - 1 for token in line.split()[1:]])
+    if not vertices:
+        raise IctError(f"{path}: no vertices (not an OBJ mesh?)")
+    return np.array(vertices, dtype=np.float64), faces
+
+
+def read_obj_vertices(path: Path, expected: int | None = ICT_VERTEX_COUNT) -> FloatArray:
+    """The vertices of an ICT-topology OBJ file in millimetres (the file is in cm).
+
+    Raises:
+        IctError: unreadable, or not ``expected`` vertices (not ICT topology).
+    """
+    vertices, _ = read_obj(path)
+    if expected is not None and len(vertices) != expected:
+        raise IctError(
+            f"{path}: {len(vertices)} vertices; an ICT-FaceKit mesh has {expected} "
+            "(same vertex order as generic_neutral_mesh.obj)"
+        )
+    return vertices * CM_TO_MM
+
+
+# --- the warp between the generated face's plane and the ICT face -----------------
+
+
+@dataclass(frozen=True)
+class LandmarkWarp:
+    """Thin-plate splines between the template plane and the ICT face's frontal (x, y)."""
+
+    to_face: RBFInterpolator
+    to_template: RBFInterpolator
+
+    @staticmethod
+    def fit(face_xy: FloatArray, template_xy: FloatArray = TEMPLATE_LANDMARKS) -> LandmarkWarp:
+        return LandmarkWarp(
+            to_face=RBFInterpolator(template_xy, face_xy, kernel="thin_plate_spline", degree=1),
+            to_template=RBFInterpolator(face_xy, template_xy, kernel="thin_plate_spline", degree=1),
+        )
+
+
+# --- mesh helpers -------------------------------------------------------------------
+
+
+def _triangulate(vertices: FloatArray, polygons: Sequence[Sequence[int]]) -> IntArray:
+    """Triangles of the polygons (quads split along their shorter diagonal)."""
+    out: list[tuple[int, int, int]] = []
+    for poly in polygons:
+        if len(poly) == 4:
+            a, b, c, d = poly
+            if np.linalg.norm(vertices[a] - vertices[c]) <= np.linalg.norm(
+                vertices[b] - vertices[d]
+            ):
+                out += [(a, b, c), (a, c, d)]
+            else:
+                out += [(a, b, d), (b, c, d)]
+        else:
+            out += [(poly[0], poly[k], poly[k + 1]) for k in range(1, len(poly) - 1)]
+    return np.array(out, dtype=np.int64)
+
+
+def _boundary_loops(faces: IntArray) -> list[list[int]]:
+    """Boundary loops of an oriented triangle surface, each in the faces' edge direction."""
+    directed = {
+        (int(a), int(b)) for f in faces for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))
+    }
+    following: dict[int, list[int]] = defaultdict(list)
+    for a, b in directed:
+        if (b, a) not in directed:
+            following[a].append(b)
+    loops: list[list[int]] = []
+    used: set[tuple[int, int]] = set()
+    for start in sorted(following):
+        for nxt in following[start]:
+            if (start, nxt) in used:
+                continue
+            loop = [start]
+            a, b = start, nxt
+            while (a, b) not in used:
+                used.add((a, b))
+                loop.append(b)
+                a, b = b, following[b][0]
+            loops.append(loop[:-1])
+    return loops
+
+
+def _root(parent: list[int], i: int) -> int:
+    """Union-find root with path halving."""
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+def _clean_manifold(faces: IntArray) -> IntArray:
+    """Drops faces until every vertex's faces form one fan and one component remains."""
+    faces = faces.copy()
+    for _ in range(20):
+        # Largest edge-connected component.
+        edge_faces: dict[tuple[int, int], list[int]] = defaultdict(list)
+        for i, f in enumerate(faces):
+            for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0])):
+                edge_faces[(min(a, b), max(a, b))].append(i)
+        parent = list(range(len(faces)))
+        for users in edge_faces.values():
+            for j in users[1:]:
+                parent[_root(parent, j)] = _root(parent, users[0])
+        roots = np.array([_root(parent, i) for i in range(len(faces))])
+        keep = roots == np.bincount(roots).argmax()
+        # Vertices whose remaining faces form more than one fan (bow ties) lose the
+        # smaller fans.
+        vertex_faces: dict[int, list[int]] = defaultdict(list)
+        for i in map(int, np.flatnonzero(keep)):
+            for v in faces[i]:
+                vertex_faces[int(v)].append(int(i))
+        for v, users in vertex_faces.items():
+            fans: list[set[int]] = []
+            for i in users:
+                others = {int(u) for u in faces[i] if u != v}
+                joined = [
+                    fan for fan in fans if any(others & {int(u) for j in fan for u in faces[j]})
+                ]
+                merged = {i}.union(*joined) if joined else {i}
+                fans = [fan for fan in fans if fan not in joined] + [merged]
+            if len(fans) > 1:
+                largest = max(fans, key=len)
+                for fan in fans:
+                    if fan is not largest:
+                        keep[list(fan)] = False
+        if keep.all():
+            return faces
+        faces = faces[keep]
+    raise IctError("could not cut a manifold face surface out of the ICT mesh")
+
+
+def _vertex_normals(vertices: FloatArray, faces: IntArray) -> FloatArray:
+    tri = vertices[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    out = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(out, faces[:, k], n)
+    out /= np.linalg.norm(out, axis=1, keepdims=True) + 1e-12
+    return out
+
+
+# --- coarsening by half-edge collapse -----------------------------------------------
+
+
+def _min_angle_deg(p: FloatArray) -> float:
+    a, b, c = p
+    angles = []
+    for u, v, w in ((a, b, c), (b, c, a), (c, a, b)):
+        e1, e2 = v - u, w - u
+        denominator = np.linalg.norm(e1) * np.linalg.norm(e2)
+        if denominator <= 0:
+            return 0.0
+        angles.append(math.degrees(math.acos(np.clip(np.dot(e1, e2) / denominator, -1, 1))))
+    return min(angles)
+
+
+def coarsen(
+    vertices: FloatArray,
+    faces: IntArray,
+    spacing_mm: FloatArray,
+    protected: set[int],
+    boundary_tolerance: FloatArray,
+) -> tuple[IntArray, IntArray]:
+    """Coarsens a manifold triangle surface by half-edge collapses u → v.
+
+    Surviving vertices keep their positions, so the result's vertices are a subset
+    of the input's. Shortest edges (relative to ``spacing_mm`` per vertex) go first;
+    a collapse is refused if it would change the topology (link condition), pull a
+    boundary vertex off its loop by more than ``boundary_tolerance`` (per vertex, mm),
+    flip or sharpen a triangle (normal turns > 40°, smallest angle < 14°), or make an
+    edge longer than 1.6× the spacing. Stops when every edge is at least its spacing.
+
+    Returns:
+        (kept vertex indices into ``vertices``, faces over the kept vertices
+        renumbered 0..K−1).
+    """
+    n = len(vertices)
+    face_list = [list(map(int, f)) for f in faces]
+    alive = [True] * len(face_list)
+    vertex_faces: list[set[int]] = [set() for _ in range(n)]
+    for i, f in enumerate(face_list):
+        for v in f:
+            vertex_faces[v].add(i)
+    directed: dict[tuple[int, int], int] = {}
+    for i, f in enumerate(face_list):
+        for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0])):
+            directed[(a, b)] = i
+    boundary_next: dict[int, int] = {}
+    boundary_prev: dict[int, int] = {}
+    for a, b in directed:
+        if (b, a) not in directed:
+            boundary_next[a] = b
+            boundary_prev[b] = a
+    removed = [False] * n
+    version = [0] * n
+
+    def neighbours(v: int) -> set[int]:
+        return {u for i in vertex_faces[v] for u in face_list[i]} - {v}
+
+    def cost(u: int, v: int) -> float:
+        h = 0.5 * (spacing_mm[u] + spacing_mm[v])
+        return float(np.linalg.norm(vertices[u] - vertices[v]) / h)
+
+    heap: list[tuple[float, int, int, int, int]] = []
+
+    def push_edges(v: int) -> None:
+        for u in neighbours(v):
+            for a, b in ((u, v), (v, u)):
+                heapq.heappush(heap, (cost(a, b), a, b, version[a], version[b]))
+
+    for v in range(n):
+        if vertex_faces[v]:
+            push_edges(v)
+
+    def face_normal(p: FloatArray) -> FloatArray:
+        nrm = np.cross(p[1] - p[0], p[2] - p[0])
+        return nrm / (np.linalg.norm(nrm) + 1e-300)
+
+    def can_collapse(u: int, v: int) -> bool:
+        if u in protected:
+            return False
+        u_on_boundary = u in boundary_next
+        if u_on_boundary:
+            # Only along the loop, and only if the loop keeps its shape.
+            if boundary_next[u] != v and boundary_prev[u] != v:
+                return False
+            other = boundary_prev[u] if boundary_next[u] == v else boundary_next[u]
+            if other == v:
+                return False
+            # Loops keep at least 6 vertices.
+            count, w = 1, boundary_next[u]
+            while w != u and count < 6:
+                w, count = boundary_next[w], count + 1
+            if count < 6:
+                return False
+            a, b = vertices[v], vertices[other]
+            t = np.clip(np.dot(vertices[u] - a, b - a) / (np.dot(b - a, b - a) + 1e-300), 0, 1)
+            if np.linalg.norm(vertices[u] - (a + t * (b - a))) > boundary_tolerance[u]:
+                return False
+        shared = [i for i in vertex_faces[u] if v in face_list[i]]
+        opposite = {w for i in shared for w in face_list[i]} - {u, v}
+        if (neighbours(u) & neighbours(v)) != opposite:
+            return False
+        if not u_on_boundary and v in boundary_next and len(shared) != 2:
+            return False
+        limit = 1.6 * max(spacing_mm[u], spacing_mm[v])
+        for i in vertex_faces[u]:
+            if i in shared:
+                continue
+            f = face_list[i]
+            old = vertices[f]
+            new = vertices[[v if w == u else w for w in f]]
+            if np.dot(face_normal(old), face_normal(new)) < math.cos(math.radians(40)):
+                return False
+            if _min_angle_deg(new) < 14.0:
+                return False
+        for w in neighbours(u) - {v}:
+            if np.linalg.norm(vertices[w] - vertices[v]) > limit:
+                return False
+        return True
+
+    while heap:
+        c, u, v, vu, vv = heapq.heappop(heap)
+        if c >= 1.0:
+            break
+        if removed[u] or removed[v] or version[u] != vu or version[v] != vv:
+            continue
+        if not can_collapse(u, v):
+            continue
+        for i in list(vertex_faces[u]):
+            f = face_list[i]
+            if v in f:
+                alive[i] = False
+                for w in f:
+                    if w != u:
+                        vertex_faces[w].discard(i)
+            else:
+                face_list[i] = [v if w == u else w for w in f]
+                vertex_faces[v].add(i)
+        vertex_faces[u] = set()
+        removed[u] = True
+        if u in boundary_next:
+            nxt, prv = boundary_next.pop(u), boundary_prev.pop(u)
+            if nxt == v:
+                boundary_next[prv] = v
+                boundary_prev[v] = prv
+            else:
+                boundary_next[v] = nxt
+                boundary_prev[nxt] = v
+        for w in neighbours(v) | {v}:
+            version[w] += 1
+        for w in neighbours(v) | {v}:
+            push_edges(w)
+    kept = np.array([v for v in range(n) if vertex_faces[v]], dtype=np.int64)
+    renumber = -np.ones(n, dtype=np.int64)
+    renumber[kept] = np.arange(len(kept))
+    out = np.array([face_list[i] for i in range(len(face_list)) if alive[i]], dtype=np.int64)
+    return kept, renumber[out]
+
+
+# --- the import ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class IctOptions:
+    """Settings of the import (lengths in mm). Defaults: a model of ~26–30k tets.
+
+    Tuned on the ICT expression shapes (see the project's notes): the template's
+    muscles at 4× the generated face's peak stress (at 1× the smile's and the
+    pucker's muscles saturate), and the skin over the mandible's body free down to
+    template y = −28 (it slides over the buccal fat and platysma in the smile)."""
+
+    #: Skin spacing at the lips and far from the mouth (it grows linearly between).
+    lip_spacing_mm: float = 5.0
+    far_spacing_mm: float = 11.0
+    #: Distance from the mouth over which the spacing grows to far_spacing_mm.
+    spacing_growth_mm: float = 45.0
+    #: Markers: about this far apart (closer around the mouth: marker_lip_spacing_mm).
+    marker_spacing_mm: float = 8.5
+    marker_lip_spacing_mm: float = 6.0
+    #: Laplacian smoothing steps that take the features off the skin before the offset.
+    smoothing_steps: int = 60
+    #: Thinnest flesh anywhere, mm.
+    min_thickness_mm: float = 4.0
+    #: How far the lips' inner edges part at the back of the slit (each lip), mm.
+    mouth_opening_mm: float = 2.0
+    #: Lowest template y of the free band between the jaws at the sides (the generated
+    #: face: CHEEK_BAND[0] = −14).
+    jaw_free_below_mm: float = -28.0
+    #: The cut rim is free (not bone) where |template x| exceeds this: in front of the
+    #: ears the skin slides over the parotid and the masseter.
+    free_rim_beyond_mm: float = 1e9
+    #: Peak isometric stress of every template muscle × this.
+    muscle_stress_scale: float = 4.0
+    #: How far the eye caps sit behind the lid margins, mm.
+    eye_cap_depth_mm: float = 4.0
+    materials: dict[str, Material] = field(
+        default_factory=lambda: {
+            "fat": Material(mu10_pa=2500.0, mu01_pa=1175.0, kappa_pa=25000.0, density_kg_m3=1040.0),
+            "muscle": Material(
+                mu10_pa=3000.0, mu01_pa=1175.0, kappa_pa=30000.0, density_kg_m3=1040.0
+            ),
+        }
+    )
+
+
+@dataclass(frozen=True)
+class IctFace:
+    """The imported face: the spec written and the geometry behind it (mm)."""
+
+    spec: AnatomySpec
+    vertices: FloatArray  # shell vertices: outer (skin + eye caps) then inner copies
+    faces: IntArray
+    regions: IntArray
+    outer_count: int  # vertices [0, outer_count) are the outer surface
+    ict_ids: IntArray  # per outer vertex: its ICT vertex id, −1 for eye-cap centres
+    skin_faces: IntArray  # outer triangles (into vertices) labelled skin
+    marker_ids: IntArray  # ICT vertex id of every marker, in spec order
+
+
+MARKER_NAME = re.compile(r"^ict_(\d+)$")
+
+
+def marker_name(vertex_id: int) -> str:
+    """The name of the marker at an ICT vertex: ``ict_<id>``."""
+    return f"ict_{vertex_id}"
+
+
+def marker_vertex_ids(names: Sequence[str]) -> IntArray:
+    """The ICT vertex ids of markers named by :func:`marker_name`.
+
+    Raises:
+        IctError: a name that is not ``ict_<id>`` (the model is not an ICT import).
+    """
+    out = []
+    for name in names:
+        match = MARKER_NAME.match(name)
+        if match is None:
+            raise IctError(
+                f"marker {name!r} is not named ict_<vertex id>: the model was not imported "
+                "from ICT-FaceKit (physeme model import-ict)"
+            )
+        out.append(int(match.group(1)))
+    return np.array(out, dtype=np.int64)
+
+
+def _cut_face(vertices: FloatArray, faces: IntArray, template_xy: FloatArray) -> IntArray:
+    """Faces of the front of the face: inside the landmarks' face contour (0–16, closed
+    above the forehead at the template's y = 112) widened by 4 mm, and in front of the
+    ears (z > 35 mm), so the neck, the ears and the back of the head stay out."""
+    from matplotlib.path import Path as Polygon
+
+    contour = TEMPLATE_LANDMARKS[:17]
+    outline = np.vstack([contour, [[contour[-1, 0], 112.0], [contour[0, 0], 112.0]]])
+    x, y = outline[:, 0], outline[:, 1]
+    counterclockwise = float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) > 0
+    # matplotlib widens a counter-clockwise path for a positive radius.
+    inside = Polygon(outline).contains_points(template_xy, radius=4.0 if counterclockwise else -4.0)
+    keep = inside & (template_xy[:, 1] < 112.0) & (vertices[:, 2] > 35.0)
+    keep &= ~_hidden_in_nose(vertices, faces, template_xy)
+    selected = _clean_manifold(faces[keep[faces].all(axis=1)])
+    # The cut runs along the ICT mesh's edges in steps; take off the teeth of the
+    # saw (faces with two edges on the cut rim), a few rounds.
+    for _ in range(4):
+        rim = set(max(_boundary_loops(selected), key=lambda loop: len(list(loop))))
+        directed = {
+            (int(a), int(b))
+            for f in selected
+            for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))
+        }
+        on_rim = np.array(
+            [
+                sum(
+                    (b, a) not in directed and a in rim and b in rim
+                    for a, b in ((f[0], f[1]), (f[1], f[2]), (f[2], f[0]))
+                )
+                for f in selected
+            ]
+        )
+        if not (on_rim >= 2).any():
+            break
+        selected = _clean_manifold(selected[on_rim < 2])
+    return selected
+
+
+def _hidden_in_nose(
+    vertices: FloatArray, faces: IntArray, template_xy: FloatArray
+) -> npt.NDArray[np.bool_]:
+    """Vertices inside the nostrils: around the nose, hidden from the front by the face
+    itself (a ray toward +z from them meets the face again)."""
+    x, y = template_xy[:, 0], template_xy[:, 1]
+    region = (np.abs(x) < 24.0) & (y > 10.0) & (y < 45.0)
+    candidates = np.flatnonzero(region)
+    tri = faces[region[faces].any(axis=1)]
+    a, b, c = (vertices[tri[:, k]] for k in range(3))
+    v0, v1 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+    den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+    hidden = np.zeros(len(vertices), dtype=bool)
+    usable = np.abs(den) > 1e-12
+    for v in candidates:
+        p = vertices[v]
+        v2 = p[:2] - a[:, :2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (v2[:, 0] * v1[:, 1] - v2[:, 1] * v1[:, 0]) / den
+            t = (v0[:, 0] * v2[:, 1] - v0[:, 1] * v2[:, 0]) / den
+        inside = usable & (s >= 0) & (t >= 0) & (s + t <= 1) & ~(tri == v).any(axis=1)
+        z = a[:, 2] + s * (b[:, 2] - a[:, 2]) + t * (c[:, 2] - a[:, 2])
+        hidden[v] = bool((inside & (z > p[2] + 0.5)).any())
+    return hidden
+
+
+def _lip_sides(vertices: FloatArray, loop: Sequence[int] | IntArray) -> FloatArray:
+    """+1 for the mouth loop's upper-lip vertices, −1 for the lower lip's (the loop is
+    split at its leftmost and rightmost vertices, the mouth corners)."""
+    x = vertices[list(loop), 0]
+    i, j = sorted((int(np.argmin(x)), int(np.argmax(x))))
+    arc = np.zeros(len(loop), dtype=bool)
+    arc[i : j + 1] = True
+    y = vertices[list(loop), 1]
+    upper = arc if y[arc].mean() > y[~arc].mean() else ~arc
+    return np.where(upper, 1.0, -1.0)
+
+
+def _spacing(template_xy: FloatArray, options: IctOptions) -> FloatArray:
+    x, y = template_xy[:, 0], template_xy[:, 1]
+    # Distance from the mouth's ellipse (the lips and their surroundings).
+    r = np.sqrt((x / 32.0) ** 2 + (y / 14.0) ** 2)
+    distance = np.clip(r - 1.0, 0.0, None) * 20.0
+    t = np.clip(distance / options.spacing_growth_mm, 0.0, 1.0)
+    return options.lip_spacing_mm + t * (options.far_spacing_mm - options.lip_spacing_mm)
+
+
+def _smooth(
+    vertices: FloatArray,
+    faces: IntArray,
+    steps: int,
+    fixed: set[int],
+    extra_edges: IntArray | None = None,
+) -> FloatArray:
+    """Laplacian smoothing (λ = 0.5) with the ``fixed`` vertices held; ``extra_edges``
+    join vertices the faces do not (across the mouth)."""
+    n = len(vertices)
+    edges = np.vstack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    if extra_edges is not None and len(extra_edges):
+        edges = np.vstack([edges, extra_edges])
+    edges = np.unique(np.sort(edges, axis=1), axis=0)
+    from scipy.sparse import coo_matrix  # type: ignore[import-untyped]
+
+    adjacency = coo_matrix(
+        (
+            np.ones(2 * len(edges)),
+            (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]]),
+        ),
+        shape=(n, n),
+    ).tocsr()
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    free = np.ones(n, dtype=bool)
+    free[list(fixed)] = False
+    x = vertices.copy()
+    for _ in range(steps):
+        mean = adjacency @ x / degree[:, None]
+        x[free] += 0.5 * (mean[free] - x[free])
+    return x
+
+
+TEETH_VERTICES = (17039, 21451)
+JAW_OPEN_SHAPE = "jawOpen.obj"
+
+
+def _hinge_from_teeth(
+    neutral_mm: FloatArray, open_mm: FloatArray
+) -> tuple[FloatArray, FloatArray, float] | None:
+    """The ICT rig's jaw hinge: the rigid motion of the lower teeth from the neutral
+    mesh to ``jawOpen`` (Kabsch), as (point on the axis, unit axis, angle in degrees);
+    None if no teeth move or the motion is not a rotation about one axis."""
+    first, end = TEETH_VERTICES
+    moved = np.linalg.norm(open_mm[first:end] - neutral_mm[first:end], axis=1)
+    if moved.max(initial=0.0) < 1.0:
+        return None
+    lower = np.arange(first, end)[moved > 0.5 * moved.max()]
+    p, q = neutral_mm[lower], open_mm[lower]
+    pc, qc = p.mean(axis=0), q.mean(axis=0)
+    u, _, vt = np.linalg.svd((p - pc).T @ (q - qc))
+    d = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u.T)))])
+    rotation = vt.T @ d @ u.T
+    translation = qc - rotation @ pc
+    angle = math.degrees(math.acos(np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)))
+    if angle < 2.0:
+        return None
+    w = np.array(
+        [
+            rotation[2, 1] - rotation[1, 2],
+            rotation[0, 2] - rotation[2, 0],
+            rotation[1, 0] - rotation[0, 1],
+        ]
+    )
+    axis = w / np.linalg.norm(w)
+    along = float(axis @ translation)
+    if abs(along) > 1.0 or abs(axis[0]) < 0.95:
+        return None
+    point = np.linalg.lstsq(np.eye(3) - rotation, translation - along * axis, rcond=None)[0]
+    point -= axis * float(axis @ point)  # the axis' point in the mid-sagittal plane
+    return point, axis * np.sign(axis[0]), angle
+
+
+def _jaw(face_mm: FloatArray, hinge: tuple[FloatArray, FloatArray, float] | None) -> Jaw:
+    """The jaw: the ICT rig's hinge when the folder has jawOpen (the lower teeth's
+    rotation; the condyles on it, 18 mm medial to the skin where the face contour meets
+    the ear, landmarks 1 and 15); else an anatomical estimate, the condyles ~12 mm in
+    front of the tragus and 5 mm below it. Opening −2…30°, condyle slides −1…8 mm
+    forward (the condyles glide forward on wide openings)."""
+    right, left = face_mm[LANDMARK_VERTICES[1]], face_mm[LANDMARK_VERTICES[15]]
+    half = 0.5 * abs(left[0] - right[0]) - 18.0
+    if hinge is not None:
+        point, axis, _ = hinge
+        y, z = float(point[1]), float(point[2])
+        direction = tuple(float(c) for c in axis)
+    else:
+        y = 0.5 * (right[1] + left[1]) - 5.0
+        z = 0.5 * (right[2] + left[2]) + 12.0
+        direction = (1.0, 0.0, 0.0)
+    return Jaw(
+        tmj_axis_point=(0.0, y, z),
+        tmj_axis_direction=direction,  # type: ignore[arg-type]
+        slide_direction=(0.0, -0.2, 0.98),
+        condyle_left=(half, y, z),
+        condyle_right=(-half, y, z),
+        opening_range_deg=(-2.0, 30.0),
+        slide_range_mm=(-1.0, 8.0),
+    )
+
+
+def _select_markers(positions: FloatArray, candidates: IntArray, spacing: FloatArray) -> IntArray:
+    """Greedy Poisson-disk choice (in candidate order) with per-candidate spacing."""
+    tree = cKDTree(positions[candidates])
+    taken = np.zeros(len(candidates), dtype=bool)
+    blocked = np.zeros(len(candidates), dtype=bool)
+    for k in range(len(candidates)):
+        if blocked[k]:
+            continue
+        taken[k] = True
+        for j in tree.query_ball_point(positions[candidates[k]], r=spacing[k] * 0.999):
+            blocked[j] = True
+    return candidates[taken]
+
+
+def _winding_numbers(vertices: FloatArray, faces: IntArray, points: FloatArray) -> FloatArray:
+    """Generalized winding numbers of a closed surface about each point."""
+    out = np.zeros(len(points))
+    tri = vertices[faces]
+    for start in range(0, len(points), 256):
+        p = points[start : start + 256]
+        a = tri[None, :, 0] - p[:, None]
+        b = tri[None, :, 1] - p[:, None]
+        c = tri[None, :, 2] - p[:, None]
+        la, lb, lc = (np.linalg.norm(q, axis=2) for q in (a, b, c))
+        det = np.einsum("ijk,ijk->ij", a, np.cross(b, c))
+        den = (
+            la * lb * lc
+            + np.einsum("ijk,ijk->ij", a, b) * lc
+            + np.einsum("ijk,ijk->ij", b, c) * la
+            + np.einsum("ijk,ijk->ij", c, a) * lb
+        )
+        out[start : start + 256] = (2.0 * np.arctan2(det, den)).sum(axis=1) / (4.0 * np.pi)
+    return out
+
+
+def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) -> IctFace:
+    """Reads ``ict_dir/generic_neutral_mesh.obj`` and writes the anatomy spec into ``out``.
+
+    Raises:
+        IctError: the folder lacks the neutral mesh or it is not ICT-FaceKit topology.
+    """
+    options = options or IctOptions()
+    mesh_path = ict_dir / NEUTRAL_MESH
+    if not mesh_path.is_file():
+        raise IctError(f"{ict_dir}: no {NEUTRAL_MESH} (not an ICT-FaceKit folder)")
+    raw, polygons = read_obj(mesh_path)
+    if len(raw) != ICT_VERTEX_COUNT:
+        raise IctError(
+            f"{mesh_path}: {len(raw)} vertices, expected {ICT_VERTEX_COUNT} (ICT-FaceKit topology)"
+        )
+    ict = raw * CM_TO_MM
+    hinge = None
+    if (ict_dir / JAW_OPEN_SHAPE).is_file():
+        hinge = _hinge_from_teeth(ict, read_obj_vertices(ict_dir / JAW_OPEN_SHAPE))
+    first, end = FACE_VERTICES
+    face_polygons = [p for p in polygons if all(first <= v < end for v in p)]
+    faces = _triangulate(ict, face_polygons)
+    landmarks_xy = ict[list(LANDMARK_VERTICES), :2]
+    warp = LandmarkWarp.fit(landmarks_xy)
+    template_xy = np.zeros((len(ict), 2))
+    template_xy[:end] = warp.to_template(ict[:end, :2])
+    faces = _cut_face(ict, faces, template_xy)
+
+    # Coarsen. The lip contour (mouth loop) keeps its shape within 0.3 mm, the cut rim
+    # within 4 mm (it straightens), the eye loops within 1 mm.
+    loops = _boundary_loops(faces)
+    lip_contour = min(loops, key=lambda loop: float(np.linalg.norm(template_xy[loop].mean(axis=0))))
+    tolerance = np.full(len(ict), 4.0)
+    for loop in loops:
+        centre = template_xy[loop].mean(axis=0)
+        if loop is lip_contour:
+            tolerance[loop] = 0.3
+        elif abs(centre[1] - 58.0) < 15.0 and 15.0 < abs(centre[0]) < 50.0:
+            tolerance[loop] = 1.0
+    spacing = _spacing(template_xy, options)
+    protected = set(LANDMARK_VERTICES)
+    kept, coarse = coarsen(ict, faces, spacing, protected, tolerance)
+    skin_xyz = ict[kept]
+    skin_template = template_xy[kept]
+    ict_ids = kept.copy()
+
+    # Close the eyes (recessed caps) and the nostrils; find the mouth and the rim.
+    loops = _boundary_loops(coarse)
+    centres = np.array([skin_template[loop].mean(axis=0) for loop in loops])
+    mouth = int(np.argmin(np.linalg.norm(centres, axis=1)))
+    sizes = [len(loop) for loop in loops]
+    rim = int(np.argmax(sizes))
+    eyes = [k for k in range(len(loops)) if k not in (mouth, rim)]
+    if mouth == rim or len(eyes) < 2:
+        raise IctError(
+            f"{mesh_path}: the cut face has {len(loops)} boundary loops; expected the rim, "
+            "the mouth, two eyes and the nostrils"
+        )
+    normals = _vertex_normals(skin_xyz, coarse)
+    points = [skin_xyz]
+    templates = [skin_template]
+    cap_faces = []
+    n = len(skin_xyz)
+    for k in eyes:
+        loop = loops[k]
+        normal = normals[loop].mean(axis=0)
+        normal /= np.linalg.norm(normal)
+        is_eye = abs(float(centres[k][1]) - 58.0) < 15.0
+        recess = options.eye_cap_depth_mm if is_eye else 0.0
+        centre = skin_xyz[loop].mean(axis=0) - recess * normal
+        points.append(centre[None])
+        templates.append(skin_template[loop].mean(axis=0)[None])
+        # The loop runs in the faces' edge direction a→b; the cap traverses b→a.
+        cap_faces += [(loop[(i + 1) % len(loop)], loop[i], n) for i in range(len(loop))]
+        ict_ids = np.append(ict_ids, -1)
+        n += 1
+    outer = np.vstack(points)
+    outer_template = np.vstack(templates)
+    cap = np.array(cap_faces, dtype=np.int64)
+    outer_faces = np.vstack([coarse, cap])
+    outer_regions = np.r_[
+        np.full(len(coarse), REGIONS.index("skin")), np.full(len(cap), REGIONS.index("cavity"))
+    ]
+
+    # Inner surface: every skin vertex moved in along the normal of the smoothed skin
+    # (the face without its nose, lips and cheeks) to the tissue depth below it.
+    rim_vertices = set(map(int, loops[rim]))
+    mouth_loop = np.array(loops[mouth], dtype=np.int64)
+    lip = _lip_sides(outer, mouth_loop)
+    upper, lower = mouth_loop[lip > 0], mouth_loop[lip < 0]
+    # Zip the mouth for the smoothing: each lip-edge vertex to the nearest one across.
+    across = np.vstack(
+        [
+            np.column_stack([upper, lower[cKDTree(outer[lower]).query(outer[upper])[1]]]),
+            np.column_stack([lower, upper[cKDTree(outer[upper]).query(outer[lower])[1]]]),
+        ]
+    )
+    smooth = _smooth(outer, outer_faces, options.smoothing_steps, rim_vertices, across)
+    smooth_normals = _vertex_normals(smooth, outer_faces)
+    partner = dict(map(tuple, across.tolist()))
+    zipped = smooth_normals.copy()
+    for v, w in partner.items():
+        zipped[v] = smooth_normals[v] + smooth_normals[w]
+    smooth_normals = zipped / np.linalg.norm(zipped, axis=1, keepdims=True)
+    depth = tissue_depth(outer_template[:, 0], outer_template[:, 1])
+    inner = smooth - depth[:, None] * smooth_normals
+    # At least min_thickness_mm of flesh under every skin vertex (the push is spread
+    # over the neighbours so the inner surface stays smooth).
+    thickness = np.einsum("ij,ij->i", outer - inner, smooth_normals)
+    push = np.clip(options.min_thickness_mm - thickness, 0.0, None)
+    push = np.maximum(push, _smooth(push[:, None], outer_faces, 6, set(), across)[:, 0])
+    inner = _smooth(inner - push[:, None] * smooth_normals, outer_faces, 4, rim_vertices, across)
+    # Behind the lips the slit opens into the mouth: the lips' inner edges part by
+    # mouth_opening_mm each at the middle (less toward the corners), and the lips'
+    # inner surfaces follow within 8 mm of the edge.
+    sign = np.zeros(len(outer))
+    sign[upper], sign[lower] = 1.0, -1.0
+    to_edge = np.full(len(outer), np.inf)
+    near = cKDTree(outer[mouth_loop])
+    distance, nearest = near.query(outer)
+    lips_region = distance < 8.0
+    sign[lips_region & (sign == 0)] = lip[nearest[lips_region & (sign == 0)]]
+    to_edge[lips_region] = distance[lips_region]
+    corner = np.clip(np.abs(outer_template[:, 0]) / MOUTH_HALF_WIDTH, 0.0, 1.0)
+    opening = options.mouth_opening_mm * np.sqrt(1.0 - corner**2)
+    opening = np.maximum(opening, 0.4) * np.clip(1.0 - to_edge / 8.0, 0.0, 1.0)
+    inner[:, 1] += sign * opening
+    # Untangle the crowded surface behind the lips: relax it (harmonic, the lip
+    # edges and everything farther than 16 mm from them held).
+    held = set(range(len(outer))) - set(np.flatnonzero(distance < 16.0).tolist())
+    inner = _smooth(inner, outer_faces, 80, held | set(mouth_loop.tolist()))
+
+    n_outer = len(outer)
+    vertices = np.vstack([outer, inner])
+    inner_faces = outer_faces[:, ::-1] + n_outer
+    centroid_xy = outer_template[outer_faces].mean(axis=1)
+    inner_regions = _inner_regions(centroid_xy)
+    # The skin over the mandible's body slides over it (buccal fat, platysma): the
+    # free band between the jaws reaches options.jaw_free_below_mm down at the sides.
+    x_c, y_c = centroid_xy[:, 0], centroid_xy[:, 1]
+    sliding = (np.abs(x_c) > 30.0) & (y_c > options.jaw_free_below_mm) & (y_c < CHEEK_BAND[1])
+    inner_regions[sliding] = REGIONS.index("cavity")
+    wall_faces: list[tuple[int, int, int]] = []
+    wall_regions: list[int] = []
+    for k in (rim, mouth):
+        loop = loops[k]
+        for i in range(len(loop)):
+            a, b = loop[i], loop[(i + 1) % len(loop)]
+            wall_faces += [(b, a, a + n_outer), (b, a + n_outer, b + n_outer)]
+            mid = 0.5 * (outer_template[a] + outer_template[b])
+            lateral = abs(mid[0]) > options.free_rim_beyond_mm
+            if k == mouth or lateral or options.jaw_free_below_mm < mid[1] < CHEEK_BAND[1]:
+                region = REGIONS.index("cavity")
+            else:
+                region = REGIONS.index("bone_fixed" if mid[1] > OCCLUSAL_Y else "bone_jaw")
+            wall_regions += [region, region]
+    all_faces = np.vstack([outer_faces, inner_faces, np.array(wall_faces, dtype=np.int64)])
+    regions = np.r_[outer_regions, inner_regions, np.array(wall_regions, dtype=np.int64)]
+
+    # Muscles: the template through the warp, each point between bone and skin.
+    skin_tri = outer[coarse]
+    skin_tri_inner = inner[coarse]
+
+    def locate(x: float, y: float, d: float) -> FloatArray | None:
+        fx, fy = warp.to_face(np.array([[x, y]]))[0]
+        a, b, c = skin_tri[:, 0, :2], skin_tri[:, 1, :2], skin_tri[:, 2, :2]
+        v0, v1 = b - a, c - a
+        v2 = np.array([fx, fy]) - a
+        den = v0[:, 0] * v1[:, 1] - v0[:, 1] * v1[:, 0]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (v2[:, 0] * v1[:, 1] - v2[:, 1] * v1[:, 0]) / den
+            t = (v0[:, 0] * v2[:, 1] - v0[:, 1] * v2[:, 0]) / den
+        hit = (s >= 0.0) & (t >= 0.0) & (s + t <= 1.0) & np.isfinite(s)
+        if not hit.any():
+            return None
+        bary = np.column_stack([1 - s - t, s, t])
+        z = np.einsum("ij,ij->i", bary, skin_tri[:, :, 2])
+        best = int(np.flatnonzero(hit)[np.argmax(z[hit])])
+        w = bary[best]
+        p_bone = w @ skin_tri_inner[best]
+        result: FloatArray = p_bone + d * (w @ skin_tri[best] - p_bone)
+        return result
+
+    def place(x: float, y: float, d: float) -> Vec3:
+        # Where the ray from the front meets the skin over a hollow (a nostril), the
+        # straight path to the bone crosses air: take the nearest depth in the flesh.
+        for step in (0.0, 0.1, -0.1, 0.2, -0.2, 0.3, -0.3, 0.4, -0.4):
+            p = np.array(place_at_depth(x, y, float(np.clip(d + step, 0.03, 0.97))))
+            if abs(_winding_numbers(vertices, all_faces, p[None])[0]) > 0.5:
+                return (float(p[0]), float(p[1]), float(p[2]))
+        raise IctError(f"template point ({x:.1f}, {y:.1f}, {d:.2f}) is outside the imported flesh")
+
+    def place_at_depth(x: float, y: float, d: float) -> Vec3:
+        # A template point beyond the cut face (the masseter's and the frontalis'
+        # outer fibres on a narrow face) moves toward the face's centre until it is
+        # 2 mm inside.
+        centre = np.array([0.0, 25.0])
+        start = np.array([x, y])
+        for k in range(60):
+            q = centre + (start - centre) * (1.0 - 0.01 * k)
+            p = locate(float(q[0]), float(q[1]), d)
+            if p is not None:
+                if k:
+                    back = centre + (start - centre) * (
+                        1.0 - 0.01 * k - 2.0 / max(float(np.linalg.norm(start - centre)), 1.0)
+                    )
+                    inside = locate(float(back[0]), float(back[1]), d)
+                    p = p if inside is None else inside
+                return (float(p[0]), float(p[1]), float(p[2]))
+        raise IctError(f"template point ({x:.1f}, {y:.1f}) falls off the imported face")
+
+    muscle_set = [
+        m.model_copy(update={"sigma_max_pa": m.sigma_max_pa * options.muscle_stress_scale})
+        for m in muscles(place)
+    ]
+    fibre_points = np.array([p for m in muscle_set for f in m.fibers for p in f])
+    winding = _winding_numbers(vertices, all_faces, fibre_points)
+    outside = np.flatnonzero(np.abs(winding) < 0.5)
+    if len(outside):
+        raise IctError(
+            f"{len(outside)} muscle fibre points fall outside the imported flesh "
+            f"(first at {fibre_points[outside[0]].round(1).tolist()} mm)"
+        )
+
+    # Markers on skin vertices over the face (not on the eye caps or the cut rim).
+    skin_vertices = np.unique(coarse)
+    x, y = outer_template[skin_vertices, 0], outer_template[skin_vertices, 1]
+    on_face = (x / 64.0) ** 2 + ((y - 28.0) / 80.0) ** 2 < 1.0
+    candidates = skin_vertices[on_face & ~np.isin(skin_vertices, list(rim_vertices))]
+    r = np.sqrt(
+        (outer_template[candidates, 0] / 32.0) ** 2 + (outer_template[candidates, 1] / 14.0) ** 2
+    )
+    marker_spacing = np.where(r < 1.6, options.marker_lip_spacing_mm, options.marker_spacing_mm)
+    order = np.argsort(ict_ids[candidates], kind="stable")
+    chosen = _select_markers(outer, candidates[order], marker_spacing[order])
+    chosen = chosen[np.argsort(ict_ids[chosen], kind="stable")]
+    marker_ids = ict_ids[chosen]
+    marker_list = [
+        Marker(
+            name=marker_name(int(i)),
+            position=(float(outer[v, 0]), float(outer[v, 1]), float(outer[v, 2])),
+            rigid=False,
+        )
+        for v, i in zip(chosen, marker_ids, strict=True)
+    ]
+
+    named = {
+        "nasion": 27, "pronasale": 30, "subnasale": 33, "labrale_superius": 51,
+        "stomion": 62, "labrale_inferius": 57, "menton": 8, "cheilion_l": 54,
+        "cheilion_r": 48, "exocanthion_l": 45, "exocanthion_r": 36,
+    }  # fmt: skip
+    landmarks = {
+        name: tuple(float(c) for c in ict[LANDMARK_VERTICES[k]]) for name, k in named.items()
+    }
+    spec = AnatomySpec(
+        materials=dict(options.materials),
+        default_material="fat",
+        muscles=muscle_set,
+        landmarks=landmarks,  # type: ignore[arg-type]
+        jaw=_jaw(ict, hinge),
+        markers=marker_list,
+    )
+    write_spec(out, spec, vertices, all_faces, regions)
+    (out / "ict.json").write_text(
+        json.dumps(
+            {
+                "source": str(mesh_path),
+                "skin_vertex_ict_ids": ict_ids.tolist(),
+                "marker_ict_ids": marker_ids.tolist(),
+                "units": "mm (ICT-FaceKit cm × 10)",
+            }
+        )
+    )
+    return IctFace(
+        spec=spec,
+        vertices=vertices,
+        faces=all_faces,
+        regions=regions,
+        outer_count=n_outer,
+        ict_ids=ict_ids,
+        skin_faces=coarse,
+        marker_ids=marker_ids,
+    )
+
+
+@dataclass(frozen=True)
+class IctImport:
+    """What :func:`import_ict` made."""
+
+    spec_dir: Path
+    bundle_dir: Path
+    face: IctFace
+    build: dict[str, object]  # physeme-model build's JSON summary
+    preview: Path
+
+
+def import_ict(
+    ict_dir: Path,
+    out: Path,
+    target_tets: int = 30000,
+    spec_dir: Path | None = None,
+    force: bool = False,
+    options: IctOptions | None = None,
+) -> IctImport:
+    """Imports the ICT-FaceKit head: the anatomy spec (default ``OUT-spec`` beside
+    ``out``, with ``preview.png``) and the model bundle ``out`` (``physeme-model build``).
+
+    Raises:
+        IctError: unusable ICT folder; PhysemeError: the builder refused the spec.
+    """
+    import subprocess
+
+    from physeme.model.render import render_views
+    from physeme.settings import find_executable
+
+    spec_dir = spec_dir or out.parent / f"{out.name}-spec"
+    if spec_dir.resolve() == out.resolve():
+        raise IctError(f"{out}: the spec and the bundle need different directories")
+    face = build_ict_face(ict_dir, spec_dir, options)
+    preview = render_views(
+        spec_dir / "preview.png",
+        face.vertices,
+        face.faces[face.regions == REGIONS.index("skin")],
+        [(m.name, [np.array(f) for f in m.fibers]) for m in face.spec.muscles],
+        np.array([m.position for m in face.spec.markers]),
+        np.array([m.rigid for m in face.spec.markers]),
+        title=f"ICT-FaceKit face (spec for ~{target_tets} tets)",
+    )
+    command = [
+        str(find_executable("physeme-model")),
+        "build",
+        str(spec_dir),
+        str(out),
+        "--tets",
+        str(target_tets),
+        "--output",
+        "json",
+    ]
+    if force:
+        command.append("--force")
+    result = subprocess.run(command, capture_output=True, text=True, check=False)
+    if result.returncode != 0:
+        lines = result.stderr.strip().splitlines()
+        raise PhysemeError(
+            lines[-1] if lines else f"physeme-model build failed ({result.returncode})"
+        )
+    return IctImport(spec_dir, out, face, json.loads(result.stdout), preview)
