@@ -329,7 +329,7 @@ def _slot_caption(timeline: PhoneTimeline, times_s: FloatArray) -> list[tuple[in
     picks = []
     for interval in timeline.intervals:
         middle = (interval.start_s + interval.end_s) / 2
-        frame = int(np.clip(np.searchsorted(times_s, middle), 0, len(times_s) - 1))
+        frame = int(np.argmin(np.abs(times_s - middle)))  # the frame nearest mid-slot
         picks.append((frame, f"{interval.phone.value}  {times_s[frame]:.2f} s"))
     return picks
 
