@@ -50,7 +50,7 @@ target_link_libraries(physeme
   PUBLIC physeme_proto Eigen3::Eigen TBB::tbb
   PRIVATE physeme::deps)
 
-foreach(module base io worker mesh material fem solve model markers inverse)
+foreach(module base io worker mesh material fem solve model markers inverse contact dynamics)
   add_subdirectory(src/${module})
 endforeach()
 

@@ -127,7 +127,7 @@ bool Server::Handle(const v1::Envelope& request,
       emit(LoadModel(request));
       return true;
     case v1::Envelope::kForward:
-      RunForward(RequireModel("Forward").face(), model_->skin_nodes, request, emit);
+      RunForward(RequireModel("Forward").face(), model_->bundle, model_->skin_nodes, request, emit);
       return true;
     case v1::Envelope::kInvertShard:
       RunInvertShard(RequireModel("InvertShard").face(), request, emit);

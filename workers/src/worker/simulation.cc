@@ -9,6 +9,11 @@
 #include <string>
 #include <vector>
 
+#include <Eigen/Geometry>
+#include <memory>
+
+#include "contact/contact.h"
+#include "dynamics/dynamics.h"
 #include "physeme/inverse/shard_solver.h"
 #include "physeme/solve/newton.h"
 
@@ -125,6 +130,322 @@ int LoadSteps(const Eigen::VectorXd& da, const Eigen::Vector3d& djaw) {
   return static_cast<int>(std::ceil(steps));
 }
 
+
+// --- dynamic and contact forward simulation ----------------------------------
+
+constexpr double kDefaultDensity = 1040.0;  // kg/m³, soft tissue.
+
+// The mandible's rigid motion for θ as an isometry (model_from_rest).
+Eigen::Isometry3d JawTransform(const fem::JawFrame& frame, const Eigen::Vector3d& theta) {
+  const Eigen::Vector3d b = fem::JawPosition(frame, theta, Eigen::Vector3d::Zero());
+  Eigen::Isometry3d out = Eigen::Isometry3d::Identity();
+  for (int k = 0; k < 3; ++k)
+    out.linear().col(k) = fem::JawPosition(frame, theta, Eigen::Vector3d::Unit(k)) - b;
+  out.translation() = b;
+  return out;
+}
+
+// Rest-shape teeth when the bundle has none: a copy of the lips' back surface
+// (cavity triangles facing backward, against −slide_direction) set `gap`
+// behind it, turned to face the lips; each triangle goes with the maxilla or
+// the mandible, whichever interface node (fixed or jaw) is nearer its centre.
+// Returns {upper (fixed), lower (moves with the jaw)}; either may be empty.
+std::vector<std::unique_ptr<contact::RigidMesh>> DeriveTeeth(const v1::ModelBundle& bundle,
+                                                             const mesh::TetMesh& mesh,
+                                                             const fem::JawFrame& jaw, double gap) {
+  const mesh::NodeMatrix& rest = mesh.rest_positions();
+  const Eigen::Vector3d forward = jaw.slide_direction.normalized();
+  std::vector<std::vector<Eigen::Vector3i>> parts(2);
+  for (int t = 0; 3 * t + 2 < bundle.cavity_triangles_size(); ++t) {
+    const Eigen::Vector3i tri(bundle.cavity_triangles(3 * t), bundle.cavity_triangles(3 * t + 1),
+                              bundle.cavity_triangles(3 * t + 2));
+    const Eigen::Vector3d a = rest.row(tri(0)), b = rest.row(tri(1)), c = rest.row(tri(2));
+    const Eigen::Vector3d n = (b - a).cross(c - a).normalized();
+    if (n.dot(forward) > -0.5) continue;
+    const Eigen::Vector3d centre = (a + b + c) / 3.0;
+    double fixed = 1e300, moving = 1e300;
+    for (int node : mesh.fixed_nodes()) fixed = std::min(fixed, (rest.row(node).transpose() - centre).squaredNorm());
+    for (int node : mesh.jaw_nodes()) moving = std::min(moving, (rest.row(node).transpose() - centre).squaredNorm());
+    parts[moving < fixed ? 1 : 0].push_back(tri);
+  }
+  std::vector<std::unique_ptr<contact::RigidMesh>> out(2);
+  const char* names[2] = {"teeth_upper", "teeth_lower"};
+  for (int p = 0; p < 2; ++p) {
+    if (parts[p].empty()) continue;
+    std::vector<int> index(mesh.num_nodes(), -1);
+    std::vector<int> nodes;
+    for (const auto& tri : parts[p])
+      for (int k = 0; k < 3; ++k)
+        if (index[tri(k)] < 0) {
+          index[tri(k)] = static_cast<int>(nodes.size());
+          nodes.push_back(tri(k));
+        }
+    Eigen::Matrix<double, Eigen::Dynamic, 3> v(nodes.size(), 3);
+    for (size_t i = 0; i < nodes.size(); ++i)
+      v.row(i) = rest.row(nodes[i]) - gap * forward.transpose();
+    Eigen::Matrix<int, Eigen::Dynamic, 3> f(parts[p].size(), 3);
+    for (size_t i = 0; i < parts[p].size(); ++i)  // Reversed: facing the lips.
+      f.row(i) << index[parts[p][i](0)], index[parts[p][i](2)], index[parts[p][i](1)];
+    out[p] = std::make_unique<contact::RigidMesh>(names[p], std::move(v), std::move(f));
+  }
+  return out;
+}
+
+struct ObjectTrack {
+  std::unique_ptr<contact::RigidMesh> mesh;
+  std::vector<Eigen::Isometry3d> poses;  // One or one per frame.
+  bool on_jaw = false;
+
+  // Pose at frame position s ∈ [f − 1, f] (linear translation, slerp rotation).
+  Eigen::Isometry3d At(double s) const {
+    if (poses.size() == 1) return poses[0];
+    const int last = static_cast<int>(poses.size()) - 1;
+    s = std::clamp(s, 0.0, static_cast<double>(last));
+    const int i = std::min(static_cast<int>(std::floor(s)), last - 1 < 0 ? 0 : last - 1);
+    const double u = s - i;
+    const Eigen::Isometry3d& p0 = poses[i];
+    const Eigen::Isometry3d& p1 = poses[std::min(i + 1, last)];
+    Eigen::Isometry3d out = Eigen::Isometry3d::Identity();
+    const Eigen::Quaterniond q0(p0.linear()), q1(p1.linear());
+    out.linear() = q0.slerp(u, q1).toRotationMatrix();
+    out.translation() = (1 - u) * p0.translation() + u * p1.translation();
+    return out;
+  }
+};
+
+std::vector<ObjectTrack> ReadObjects(const v1::Forward& forward) {
+  std::vector<ObjectTrack> out;
+  for (int i = 0; i < forward.objects_size(); ++i) {
+    const v1::RigidObject& o = forward.objects(i);
+    const std::string what = "Forward.objects[" + std::to_string(i) + "]";
+    if (o.vertices_size() % 3 != 0 || o.triangles_size() % 3 != 0)
+      throw std::invalid_argument(what + ": vertices and triangles need 3 values each");
+    Eigen::Matrix<double, Eigen::Dynamic, 3> v(o.vertices_size() / 3, 3);
+    for (int k = 0; k < o.vertices_size(); ++k) v(k / 3, k % 3) = o.vertices(k);
+    Eigen::Matrix<int, Eigen::Dynamic, 3> f(o.triangles_size() / 3, 3);
+    for (int k = 0; k < o.triangles_size(); ++k) f(k / 3, k % 3) = o.triangles(k);
+    ObjectTrack track;
+    try {
+      track.mesh = std::make_unique<contact::RigidMesh>(o.name().empty() ? what : o.name(),
+                                                        std::move(v), std::move(f));
+    } catch (const std::invalid_argument& e) {
+      throw std::invalid_argument(what + ": " + e.what());
+    }
+    const int poses = o.poses_size() / 16;
+    if (o.poses_size() % 16 != 0 || (poses != 1 && poses != forward.frames_size()))
+      throw std::invalid_argument(what + ".poses has " + std::to_string(o.poses_size()) +
+                                  " values; 16 (one pose) or 16 × #frames = " +
+                                  std::to_string(16 * forward.frames_size()) + " expected");
+    for (int p = 0; p < poses; ++p) {
+      Eigen::Matrix4d m;
+      for (int r = 0; r < 4; ++r)
+        for (int c = 0; c < 4; ++c) m(r, c) = o.poses(16 * p + 4 * r + c);
+      const Eigen::Matrix3d rot = m.topLeftCorner<3, 3>();
+      if (!m.allFinite() || (rot.transpose() * rot - Eigen::Matrix3d::Identity()).norm() > 1e-6 ||
+          rot.determinant() < 0.0 || m.row(3).transpose() != Eigen::Vector4d(0, 0, 0, 1))
+        throw std::invalid_argument(what + ".poses[" + std::to_string(p) +
+                                    "] is not a rigid transform (rotation, translation, last row 0 0 0 1)");
+      Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();
+      pose.linear() = rot;
+      pose.translation() = m.topRightCorner<3, 1>();
+      track.poses.push_back(pose);
+    }
+    track.on_jaw = o.attached_to() == v1::RigidObject::JAW;
+    out.push_back(std::move(track));
+  }
+  return out;
+}
+
+void RunDynamicForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
+                       const std::vector<int>& skin_nodes, const v1::Envelope& request,
+                       const Emit& emit, const std::vector<Eigen::VectorXd>& activations,
+                       const std::vector<Eigen::Vector3d>& jaws) {
+  const v1::Forward& forward = request.forward();
+  const auto started = Clock::now();
+  const mesh::TetMesh& mesh = model.mesh();
+  const int muscles = model.num_muscles();
+  dynamics::DynamicsOptions options;
+  switch (forward.mode()) {
+    case v1::Forward::BACKWARD_EULER: options.integrator = dynamics::Integrator::kBackwardEuler; break;
+    case v1::Forward::NEWMARK: options.integrator = dynamics::Integrator::kNewmark; break;
+    case v1::Forward::QUASISTATIC: options.integrator = dynamics::Integrator::kStatic; break;
+    default: throw std::invalid_argument("Forward.mode " + std::to_string(forward.mode()) + " is unknown");
+  }
+  const bool dynamic = options.integrator != dynamics::Integrator::kStatic;
+  if (dynamic && !(forward.frame_interval_s() > 0.0 && std::isfinite(forward.frame_interval_s())))
+    throw std::invalid_argument("Forward.frame_interval_s must be > 0 s for a dynamic mode");
+  if (forward.substeps() > 1000) throw std::invalid_argument("Forward.substeps must be ≤ 1000");
+  const int substeps = forward.substeps() ? static_cast<int>(forward.substeps()) : 4;
+  const v1::DynamicsSettings& ds = forward.dynamics();
+  if (ds.has_rayleigh_mass_per_s()) options.rayleigh_mass = ds.rayleigh_mass_per_s();
+  if (ds.has_rayleigh_stiffness_s()) options.rayleigh_stiffness = ds.rayleigh_stiffness_s();
+  ApplyNewtonSettings(forward.newton(), &options.newton);
+  std::string why;
+  if (!options.IsValid(&why)) throw std::invalid_argument("Forward.dynamics: " + why);
+  const double default_density = ds.default_density_kg_m3() > 0 ? ds.default_density_kg_m3() : kDefaultDensity;
+  std::vector<double> density;
+  for (const v1::Material& m : bundle.materials())
+    density.push_back(m.density_kg_m3() > 0 ? m.density_kg_m3() : default_density);
+  while (static_cast<int>(density.size()) < mesh.num_materials()) density.push_back(default_density);
+
+  // Contact.
+  const bool with_contact = forward.has_contact() || forward.objects_size() > 0;
+  const v1::ContactSettings& cs = forward.contact();
+  std::vector<ObjectTrack> objects = ReadObjects(forward);
+  std::vector<std::unique_ptr<contact::RigidMesh>> teeth;
+  std::unique_ptr<contact::SurfaceContact> contact;
+  if (with_contact) {
+    contact::ContactOptions co;
+    if (cs.stiffness_pa_per_m2() > 0) co.stiffness = cs.stiffness_pa_per_m2();
+    if (cs.max_depth_m() > 0) co.max_depth = cs.max_depth_m();
+    co.self_contact = cs.self_contact();
+    if (!co.IsValid(&why)) throw std::invalid_argument("Forward.contact: " + why);
+    const int skin = bundle.skin_triangles_size() / 3, cavity = bundle.cavity_triangles_size() / 3;
+    mesh::TriangleMatrix surface(skin + cavity, 3);
+    for (int k = 0; k < 3 * skin; ++k) surface(k / 3, k % 3) = bundle.skin_triangles(k);
+    for (int k = 0; k < 3 * cavity; ++k) surface(skin + k / 3, k % 3) = bundle.cavity_triangles(k);
+    contact = std::make_unique<contact::SurfaceContact>(mesh, surface, co);
+    if (cs.teeth())
+      teeth = DeriveTeeth(bundle, mesh, model.assembler().jaw(),
+                          cs.teeth_gap_m() > 0 ? cs.teeth_gap_m() : 3e-4);
+  }
+  // Obstacles at frame position s (frame index, fractional) and jaw θ.
+  auto place = [&](double s, const Eigen::Vector3d& theta) {
+    if (!contact) return;
+    std::vector<contact::Obstacle> obstacles;
+    const Eigen::Isometry3d jaw = JawTransform(model.assembler().jaw(), theta);
+    if (teeth.size() == 2) {
+      if (teeth[0]) obstacles.push_back({teeth[0].get(), Eigen::Isometry3d::Identity()});
+      if (teeth[1]) obstacles.push_back({teeth[1].get(), jaw});
+    }
+    for (const ObjectTrack& o : objects)
+      obstacles.push_back({o.mesh.get(), o.on_jaw ? jaw * o.At(s) : o.At(s)});
+    contact->SetObstacles(std::move(obstacles));
+  };
+
+  dynamics::DynamicSolver solver(model.assembler(), dynamics::LumpedMass(mesh, density), options,
+                                 contact.get());
+  // Start: warm start (or rest), at rest velocity.
+  Eigen::VectorXd previous_a = Eigen::VectorXd::Zero(muscles);
+  Eigen::Vector3d previous_jaw = Eigen::Vector3d::Zero();
+  mesh::NodeMatrix x = mesh.rest_positions();
+  if (forward.has_warm_start()) {
+    previous_a = Activations(forward.warm_start().activations(), muscles, "Forward.warm_start");
+    previous_jaw = Jaw(forward.warm_start().jaw(), "Forward.warm_start");
+    solve::QuasistaticSolver statics(model.assembler(), options.newton);
+    x = StatePositions(model, forward.warm_start(), previous_a, previous_jaw, &statics,
+                       "Forward.warm_start");
+  }
+  const mesh::NodeMatrix zero = mesh::NodeMatrix::Zero(mesh.num_nodes(), 3);
+  solver.Reset(x, zero, previous_a);
+  if (ds.start_at_first_frame_equilibrium() && !activations.empty()) {
+    // Quasistatic load steps (with contact) to frames[0], then at rest there.
+    solver.set_integrator(dynamics::Integrator::kStatic);
+    const int steps = LoadSteps(activations[0] - previous_a, jaws[0] - previous_jaw);
+    for (int k = 1; k <= steps; ++k) {
+      const double u = static_cast<double>(k) / steps;
+      const Eigen::Vector3d theta = previous_jaw + u * (jaws[0] - previous_jaw);
+      place(0.0, theta);
+      const dynamics::StepSummary s =
+          solver.Step(previous_a + u * (activations[0] - previous_a), theta, 0.0);
+      if (s.newton.status != solve::NewtonStatus::kConverged)
+        throw std::invalid_argument("Forward.dynamics.start_at_first_frame_equilibrium: no "
+                                    "equilibrium for frames[0] (" + s.newton.message + ")");
+    }
+    solver.set_integrator(options.integrator);
+    previous_a = activations[0];
+    previous_jaw = jaws[0];
+    solver.Reset(solver.positions(), zero, previous_a);
+  }
+
+  // One time step from frame position s0 to s1 (the inputs interpolated
+  // between frame f − 1 and f); halved up to 3 times when Newton fails.
+  struct Totals {
+    solve::NewtonSummary newton;
+    dynamics::StepSummary last;
+    int steps = 0;
+    bool failed = false;
+  };
+  std::function<void(const Eigen::VectorXd&, const Eigen::Vector3d&, const Eigen::VectorXd&,
+                     const Eigen::Vector3d&, double, double, double, int, Totals*)>
+      advance = [&](const Eigen::VectorXd& a0, const Eigen::Vector3d& j0, const Eigen::VectorXd& a1,
+                    const Eigen::Vector3d& j1, double u0, double u1, double frame, int depth,
+                    Totals* totals) {
+        const Eigen::VectorXd a = a0 + u1 * (a1 - a0);
+        const Eigen::Vector3d theta = j0 + u1 * (j1 - j0);
+        place(frame - 1.0 + u1, theta);
+        const double h = (u1 - u0) * forward.frame_interval_s();
+        dynamics::StepSummary step = solver.Step(a, theta, h);
+        solve::NewtonSummary& t = totals->newton;
+        t.iterations += step.newton.iterations;
+        t.factorizations += step.newton.factorizations;
+        t.seconds += step.newton.seconds;
+        t.factor_seconds += step.newton.factor_seconds;
+        t.final_residual = step.newton.final_residual;
+        t.status = step.newton.status;
+        t.message = step.newton.message;
+        if (step.newton.status == solve::NewtonStatus::kConverged) {
+          totals->steps += 1;
+          totals->last = step;
+          return;
+        }
+        if (depth >= 3) {
+          totals->failed = true;
+          totals->last = step;
+          return;
+        }
+        const double mid = 0.5 * (u0 + u1);
+        advance(a0, j0, a1, j1, u0, mid, frame, depth + 1, totals);
+        if (!totals->failed) advance(a0, j0, a1, j1, mid, u1, frame, depth + 1, totals);
+      };
+
+  uint32_t failed = 0;
+  std::vector<float> skin(skin_nodes.size() * 3);
+  for (size_t f = 0; f < activations.size(); ++f) {
+    Totals totals;
+    const int steps = dynamic ? substeps : LoadSteps(activations[f] - previous_a, jaws[f] - previous_jaw);
+    for (int k = 1; k <= steps && !totals.failed; ++k)
+      advance(previous_a, previous_jaw, activations[f], jaws[f], static_cast<double>(k - 1) / steps,
+              static_cast<double>(k) / steps, static_cast<double>(f), 0, &totals);
+    previous_a = activations[f];
+    previous_jaw = jaws[f];
+    if (totals.failed) {
+      ++failed;
+      totals.newton.status = totals.last.newton.status;
+    } else {
+      totals.newton.status = solve::NewtonStatus::kConverged;
+    }
+    const mesh::NodeMatrix& xf = solver.positions();
+    v1::Envelope reply = ReplyTo(request);
+    v1::ForwardFrame* frame = reply.mutable_forward_frame();
+    frame->set_frame(forward.first_frame() + static_cast<uint32_t>(f));
+    markers::MarkerMatrix m = model.markers().Positions(xf);
+    frame->set_marker_positions(PackLittleEndian(m.data(), static_cast<size_t>(m.size())));
+    for (size_t i = 0; i < skin_nodes.size(); ++i)
+      for (int c = 0; c < 3; ++c) skin[3 * i + c] = static_cast<float>(xf(skin_nodes[i], c));
+    frame->set_skin_positions(PackLittleEndian(skin.data(), skin.size()));
+    if (forward.include_nodes())
+      frame->set_node_positions(PackLittleEndian(xf.data(), static_cast<size_t>(xf.size())));
+    totals.newton.energy = totals.last.elastic_energy;
+    FillSummary(totals.newton, frame->mutable_summary());
+    if (totals.failed) frame->mutable_summary()->set_status(solve::NewtonStatusName(totals.newton.status));
+    frame->set_kinetic_energy_j(solver.KineticEnergy());
+    frame->set_max_penetration_m(totals.last.contact.max_penetration);
+    frame->set_active_contacts(static_cast<uint32_t>(totals.last.contact.active));
+    frame->set_time_steps(static_cast<uint32_t>(totals.steps));
+    frame->set_factor_seconds(totals.newton.factor_seconds);
+    emit(std::move(reply));
+  }
+  v1::Envelope done = ReplyTo(request);
+  v1::ForwardDone* end = done.mutable_forward_done();
+  end->set_frames(static_cast<uint32_t>(activations.size()));
+  end->set_failed_frames(failed);
+  FillState(previous_a, previous_jaw, solver.positions(), end->mutable_final_state());
+  for (int node : skin_nodes) end->add_skin_nodes(static_cast<uint32_t>(node));
+  end->set_seconds(SecondsSince(started));
+  emit(std::move(done));
+}
+
 }  // namespace
 
 solve::NewtonSummary SolveWithContinuation(solve::QuasistaticSolver* solver,
@@ -146,6 +467,7 @@ solve::NewtonSummary SolveWithContinuation(solve::QuasistaticSolver* solver,
                                              from_jaw + t * (to_jaw - from_jaw), x);
       total.iterations += s.iterations;
       total.factorizations += s.factorizations;
+      total.factor_seconds += s.factor_seconds;
       total.seconds += s.seconds;
       total.status = s.status;
       total.message = s.message;
@@ -161,8 +483,26 @@ solve::NewtonSummary SolveWithContinuation(solve::QuasistaticSolver* solver,
   return total;
 }
 
-void RunForward(const inverse::FaceModel& model, const std::vector<int>& skin_nodes,
-                const v1::Envelope& request, const Emit& emit) {
+// Start of a frame of a smooth sequence: x + (x − x_before), the linear
+// extrapolation of the last two solutions, if its energy under the new frame's
+// load is lower than that of x itself (so a turning or jumping signal keeps
+// the plain warm start). Halves the Newton iterations of a 60–120 Hz sequence.
+static void PredictLinearly(const fem::Assembler& assembler, const mesh::NodeMatrix& x_before,
+                     const Eigen::VectorXd& a, const Eigen::Vector3d& jaw, mesh::NodeMatrix* x) {
+  mesh::NodeMatrix predicted = 2.0 * (*x) - x_before;
+  mesh::NodeMatrix plain = *x;
+  assembler.ApplyJaw(jaw, &predicted);
+  assembler.ApplyJaw(jaw, &plain);
+  const double e_predicted =
+      assembler.Evaluate(predicted, a, material::HessianKind::kNone, nullptr, nullptr).energy;
+  const double e_plain =
+      assembler.Evaluate(plain, a, material::HessianKind::kNone, nullptr, nullptr).energy;
+  if (std::isfinite(e_predicted) && e_predicted < e_plain) *x = std::move(predicted);
+}
+
+void RunForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
+                const std::vector<int>& skin_nodes, const v1::Envelope& request,
+                const Emit& emit) {
   const v1::Forward& forward = request.forward();
   const auto started = Clock::now();
   const int muscles = model.num_muscles();
@@ -174,9 +514,19 @@ void RunForward(const inverse::FaceModel& model, const std::vector<int>& skin_no
     activations.push_back(Activations(forward.frames(f).activations(), muscles, what));
     jaws.push_back(Jaw(forward.frames(f).jaw(), what));
   }
-  // Plain Newton with a Cholesky per step by default: robust for the large
-  // activation changes between arbitrary forward frames.
+  // Dynamics or contact: the time-stepping path (quasistatic results
+  // without contact stay those of the load-step continuation below).
+  if (forward.mode() != v1::Forward::QUASISTATIC || forward.has_contact() ||
+      forward.objects_size() > 0) {
+    RunDynamicForward(model, bundle, skin_nodes, request, emit, activations, jaws);
+    return;
+  }
+  // Newton with a Cholesky per step by default: robust for the large
+  // activation changes between arbitrary forward frames. Frames are usually a
+  // time sequence, so steps first try the previous factorization (chord steps,
+  // kept only when they contract the residual and lower the energy).
   solve::NewtonOptions options;
+  options.chord_contraction = 0.5;
   ApplyNewtonSettings(forward.newton(), &options);
   solve::QuasistaticSolver solver(model.assembler(), options);
 
@@ -195,9 +545,14 @@ void RunForward(const inverse::FaceModel& model, const std::vector<int>& skin_no
     previous_a = Activations(forward.warm_start().activations(), muscles, "Forward.warm_start");
     previous_jaw = Jaw(forward.warm_start().jaw(), "Forward.warm_start");
   }
+  mesh::NodeMatrix before_previous;  // The solution two frames back, once there is one.
   for (size_t f = 0; f < activations.size(); ++f) {
+    const mesh::NodeMatrix previous_x = x;
+    if (f >= 2 && LoadSteps(activations[f] - previous_a, jaws[f] - previous_jaw) == 1)
+      PredictLinearly(model.assembler(), before_previous, activations[f], jaws[f], &x);
     solve::NewtonSummary summary = SolveWithContinuation(
         &solver, previous_a, previous_jaw, activations[f], jaws[f], &x);
+    before_previous = previous_x;
     previous_a = activations[f];
     previous_jaw = jaws[f];
     if (summary.status != solve::NewtonStatus::kConverged) ++failed;
@@ -212,6 +567,7 @@ void RunForward(const inverse::FaceModel& model, const std::vector<int>& skin_no
     if (forward.include_nodes())
       frame->set_node_positions(PackLittleEndian(x.data(), static_cast<size_t>(x.size())));
     FillSummary(summary, frame->mutable_summary());
+    frame->set_factor_seconds(summary.factor_seconds);
     emit(std::move(reply));
   }
   v1::Envelope done = ReplyTo(request);

@@ -1,5 +1,5 @@
-// The worker's streamed simulation requests: Forward (quasistatic forward
-// simulation of an activation/jaw sequence) and InvertShard (per-frame
+// The worker's streamed simulation requests: Forward (quasistatic or dynamic
+// forward simulation of an activation/jaw sequence, optionally with contact) and InvertShard (per-frame
 // inverse solve of a range of marker frames).
 //
 // Both validate the whole request before solving anything (sizes against the
@@ -23,8 +23,18 @@ namespace physeme::worker {
 using Emit = std::function<void(v1::Envelope)>;
 
 // `skin_nodes`: the node of each row of ForwardFrame.skin_positions.
-void RunForward(const inverse::FaceModel& model, const std::vector<int>& skin_nodes,
-                const v1::Envelope& request, const Emit& emit);
+// Quasistatic without contact: each frame's equilibrium by load steps
+// (SolveWithContinuation). A dynamic mode, contact or objects: time steps
+// of dynamics::DynamicSolver (substeps per frame for the dynamic modes, the
+// load steps for quasistatic with contact), the inputs interpolated within
+// each frame, a failed step halved up to 3 times; the bundle gives the
+// densities (0 → DynamicsSettings.default_density_kg_m3, else 1040 kg/m³)
+// and the contact surface (skin + cavity triangles). Teeth (contact.teeth)
+// are derived from the lips' back surface (see DeriveTeeth in the .cc), as
+// the bundle carries no teeth surfaces.
+void RunForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
+                const std::vector<int>& skin_nodes, const v1::Envelope& request,
+                const Emit& emit);
 
 // Equilibrium for (to_a, to_jaw) starting from the equilibrium *x of
 // (from_a, from_jaw), by load steps (continuation) small enough for Newton;

@@ -13,6 +13,7 @@ from rich.table import Table
 from physeme.cli.common import OutputFormat, console, print_json
 from physeme.errors import PhysemeError
 from physeme.settings import find_executable
+from physeme.worker import bench_dynamics
 
 app = typer.Typer(help="Benchmarks: speed and memory, measured in one run on this machine.")
 
@@ -134,3 +135,7 @@ def fem_command(
         with console.status(f"measuring ~{size} tets"):
             rows += _run_json([binary, "--tets", str(size), "--output", "json"])["rows"]
     _finish(rows, FEM_COLUMNS, output, json_out)
+
+
+# `physeme bench dynamics`: dynamic vs quasistatic forward simulation on a fast sentence.
+app.command("dynamics")(bench_dynamics.main)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -135,6 +136,34 @@ def synth_command(
     exr_size: Annotated[
         int, typer.Option(min=0, help="Displacement map texels per side (0: no EXR maps).")
     ] = 256,
+    mode: Annotated[
+        str,
+        typer.Option(help="Time integration: quasistatic, backward_euler or newmark (dynamics)."),
+    ] = "quasistatic",
+    contact: Annotated[
+        bool, typer.Option(help="Lip-lip and lip-teeth contact in the simulation.")
+    ] = True,
+    object_mesh: Annotated[
+        Path | None,
+        typer.Option(
+            "--object",
+            help="A rigid object in the mouth: OBJ, millimetres, model frame.",
+            exists=True,
+            dir_okay=False,
+        ),
+    ] = None,
+    object_path: Annotated[
+        Path | None,
+        typer.Option(
+            help="The object's trajectory: CSV tx_mm,ty_mm,tz_mm[,rx_deg,ry_deg,rz_deg], "
+            "one row (still) or one per output frame.",
+            exists=True,
+            dir_okay=False,
+        ),
+    ] = None,
+    object_on_jaw: Annotated[
+        bool, typer.Option(help="The object's poses are relative to the jaw (it moves with it).")
+    ] = False,
     obj: Annotated[bool, typer.Option(help="Write the OBJ sequence.")] = True,
     usd: Annotated[bool, typer.Option(help="Write sequence.usda.")] = True,
     store_url: StoreUrl = None,
@@ -176,6 +205,7 @@ def synth_command(
     vector = None if named is None else expression_vector(named, bundle.muscle_names).numpy()
     folder = out or REPO_ROOT / "out" / "synth" / _slug(text or timeline_name(phones))
     options = SynthOptions(
+        forward_request=_forward_builder(mode, contact, object_mesh, object_path, object_on_jaw),
         rate_hz=rate,
         seed=seed,
         expression=vector,
@@ -220,6 +250,63 @@ def synth_command(
         print_json(result.report)
         return
     _print_summary(result.report, folder)
+
+
+def _forward_builder(
+    mode: str,
+    contact: bool,
+    object_mesh: Path | None,
+    object_path: Path | None,
+    on_jaw: bool,
+) -> Callable[[Any, Any, float], Any]:
+    """The synthesis' Forward request: the chosen time integration, contact and object."""
+    import numpy as np
+
+    from physeme.worker.forward import (
+        Contact,
+        ForwardMode,
+        RigidObject,
+        build_forward_request,
+        read_obj,
+        read_object_path,
+    )
+    from physeme.worker.simulate import with_tolerances
+
+    try:
+        forward_mode = ForwardMode(mode)
+    except ValueError:
+        raise typer.BadParameter(
+            f"--mode {mode!r}: quasistatic, backward_euler or newmark"
+        ) from None
+    if object_path is not None and object_mesh is None:
+        raise typer.BadParameter("--object-path needs --object")
+    objects = []
+    if object_mesh is not None:
+        vertices, triangles = read_obj(object_mesh, scale=1e-3)
+        poses = read_object_path(object_path) if object_path is not None else np.eye(4)
+        objects.append(
+            RigidObject(
+                name=object_mesh.stem,
+                vertices_m=vertices,
+                triangles=triangles,
+                poses=poses,
+                attached_to="jaw" if on_jaw else "world",
+            )
+        )
+
+    def build(activations: Any, jaw: Any, rate_hz: float) -> Any:
+        return with_tolerances(
+            build_forward_request(
+                activations,
+                jaw,
+                mode=forward_mode,
+                frame_rate_hz=rate_hz,
+                contact=Contact() if contact else None,
+                objects=objects,
+            )
+        )
+
+    return build
 
 
 def timeline_name(phones: Path | None) -> str:

@@ -71,8 +71,9 @@ class SynthOptions:
         write_obj: Write the OBJ sequence.
         write_usd: Write ``sequence.usda``.
         contact_frames: Frames on the contact sheet at most (0: none).
-        forward_request: Builds the Forward request from (activations, jaw); None = the
-            plain quasistatic one (dynamics and contact settings go here).
+        forward_request: Builds the Forward request from (activations, jaw, rate_hz);
+            None = the plain quasistatic one without contact (dynamics, contact and
+            objects go here, see :func:`physeme.worker.forward.build_forward_request`).
         basis_cache: Where the model's basis is kept (default: beside the outputs).
     """
 
@@ -87,7 +88,7 @@ class SynthOptions:
     write_obj: bool = True
     write_usd: bool = True
     contact_frames: int = 12
-    forward_request: Callable[[FloatArray, FloatArray], pb.Forward] | None = None
+    forward_request: Callable[[FloatArray, FloatArray, float], pb.Forward] | None = None
     basis_cache: Path | None = None
 
 
@@ -254,7 +255,9 @@ def synthesize(
         frames = len(activations)
         report_progress("simulate", 0, frames)
         done = timed("simulate")
-        request = options.forward_request(activations, jaw) if options.forward_request else None
+        request = (
+            options.forward_request(activations, jaw, rate) if options.forward_request else None
+        )
         simulated = simulate(
             worker,
             model,

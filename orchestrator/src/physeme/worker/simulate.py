@@ -10,7 +10,6 @@ the skin triangles so a frame is a mesh.
 from __future__ import annotations
 
 import dataclasses
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -19,6 +18,7 @@ import numpy.typing as npt
 from physeme.errors import PhysemeError
 from physeme.model.bundle import ModelBundle
 from physeme.v1 import worker_pb2 as pb
+from physeme.worker.forward import build_forward_request, run_forward
 from physeme.worker.process import WorkerProcess
 
 FloatArray = npt.NDArray[np.float64]
@@ -82,28 +82,23 @@ FORWARD_ABSOLUTE_TOLERANCE_N = 1e-8
 
 
 def forward_request(activations: FloatArray, jaw: FloatArray) -> pb.Forward:
-    """A ``Forward`` request for a signal (tolerances: see :data:`FORWARD_RELATIVE_TOLERANCE`).
+    """A quasistatic ``Forward`` request without contact for a signal (the tolerances of
+    :data:`FORWARD_RELATIVE_TOLERANCE`); other modes: :func:`build_forward_request`.
 
     Args:
         activations: (F, muscles) in [0, 1], the model's muscle order.
         jaw: (F, 3) opening (rad), left and right condyle slide (m) — the worker's units.
     """
-    if activations.ndim != 2 or jaw.shape != (len(activations), 3):
-        raise PhysemeError(
-            f"signal shapes disagree: activations {activations.shape}, jaw {jaw.shape}"
-        )
-    if not (np.isfinite(activations).all() and np.isfinite(jaw).all()):
-        raise PhysemeError("the signal has NaN or infinite values")
-    return pb.Forward(
-        frames=[
-            pb.ForwardInput(activations=a.tolist(), jaw=j.tolist())
-            for a, j in zip(np.asarray(activations, float), np.asarray(jaw, float), strict=True)
-        ],
-        newton=pb.NewtonSettings(
-            relative_tolerance=FORWARD_RELATIVE_TOLERANCE,
-            absolute_tolerance=FORWARD_ABSOLUTE_TOLERANCE_N,
-        ),
-    )
+    return with_tolerances(build_forward_request(activations, jaw))
+
+
+def with_tolerances(request: pb.Forward) -> pb.Forward:
+    """``request`` with :data:`FORWARD_RELATIVE_TOLERANCE` unless it sets its own."""
+    if request.newton.relative_tolerance == 0:
+        request.newton.relative_tolerance = FORWARD_RELATIVE_TOLERANCE
+    if request.newton.absolute_tolerance == 0:
+        request.newton.absolute_tolerance = FORWARD_ABSOLUTE_TOLERANCE_N
+    return request
 
 
 def simulate(
@@ -135,34 +130,17 @@ def simulate(
     if frames != len(activations):
         raise PhysemeError(f"request has {frames} frames, the signal {len(activations)}")
     skin = SkinMesh.of(model)
-    raw_skin: list[bytes] = [b""] * frames
-    markers = np.full((frames, len(model.marker_names), 3), np.nan)
-    converged = np.zeros(frames, dtype=bool)
-    iterations = np.zeros(frames, dtype=np.int64)
-    started = time.perf_counter()
-    skin_nodes: IntArray | None = None
-    for reply in worker.stream(message, is_last=lambda r: r.HasField("forward_done")):
-        if reply.HasField("forward_done"):
-            skin_nodes = np.asarray(reply.forward_done.skin_nodes, dtype=np.int64)
-            break
-        frame = reply.forward_frame
-        raw_skin[frame.frame] = frame.skin_positions
-        markers[frame.frame] = np.frombuffer(frame.marker_positions, "<f8").reshape(-1, 3) * 1e3
-        converged[frame.frame] = frame.summary.status == "converged"
-        iterations[frame.frame] = frame.summary.iterations
-        if on_frame is not None:
-            on_frame(frame.frame)
-    seconds = time.perf_counter() - started
-    if skin_nodes is None or any(len(r) == 0 for r in raw_skin):
-        raise PhysemeError("the worker's forward reply is incomplete")
+    result = run_forward(worker, message, on_frame=on_frame)
+    if len(result.status) != frames:
+        raise PhysemeError(f"the worker answered {len(result.status)} of {frames} frames")
     # Reorder the reply's skin rows into the mesh's vertex order.
-    rows = np.searchsorted(skin_nodes, skin.node_ids) if np.all(np.diff(skin_nodes) > 0) else None
-    if rows is None:
-        order = np.argsort(skin_nodes)
-        rows = order[np.searchsorted(skin_nodes[order], skin.node_ids)]
-    if not np.array_equal(skin_nodes[rows], skin.node_ids):
+    order = np.argsort(result.skin_nodes)
+    rows = order[np.searchsorted(result.skin_nodes[order], skin.node_ids)]
+    if not np.array_equal(result.skin_nodes[rows], skin.node_ids):
         raise PhysemeError("the worker's skin nodes do not cover the model's skin triangles")
-    skin_mm = np.stack(
-        [np.frombuffer(r, "<f4").reshape(-1, 3)[rows].astype(np.float64) * 1e3 for r in raw_skin]
-    )
+    skin_mm = result.skin_m[:, rows] * 1e3
+    markers = result.markers_m * 1e3
+    converged = np.array([status == "converged" for status in result.status])
+    iterations = result.iterations
+    seconds = result.total_seconds
     return SimulatedSequence(skin, skin_mm, markers, converged, iterations, seconds)

@@ -1,0 +1,51 @@
+"""Fixtures of the dynamics and contact tests: the smallest generated face and a worker on it."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from physeme.model.bundle import ModelBundle, read_bundle
+from physeme.settings import WorkerSettings
+from physeme.v1 import worker_pb2 as pb
+from physeme.worker.process import WorkerProcess
+
+
+@pytest.fixture(scope="session")
+def small_face_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The generated face at its coarsest (~22k tets), built once per run."""
+    from physeme.model.generate import generate_face
+    from physeme.settings import find_executable
+
+    root = tmp_path_factory.mktemp("small-face")
+    generate_face(root / "spec", target_tets=6000, seed=1)
+    subprocess.run(
+        [
+            str(find_executable("physeme-model")),
+            "build",
+            str(root / "spec"),
+            str(root / "bundle"),
+            "--tets",
+            "6000",
+        ],
+        check=True,
+        capture_output=True,
+        timeout=600,
+    )
+    return root / "bundle"
+
+
+@pytest.fixture(scope="session")
+def small_face(small_face_bundle: Path) -> ModelBundle:
+    return read_bundle(small_face_bundle)
+
+
+@pytest.fixture(scope="module")
+def face_worker(small_face_bundle: Path) -> Iterator[WorkerProcess]:
+    """A worker holding the small face."""
+    process = WorkerProcess(WorkerSettings(request_timeout_s=600))
+    process.request(pb.LoadModel(path=str(small_face_bundle)))
+    yield process
+    process.close()

@@ -1,0 +1,621 @@
+#include "contact/contact.h"
+
+#include <Eigen/Eigenvalues>
+#include <unsupported/Eigen/AutoDiff>
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <limits>
+#include <map>
+#include <sstream>
+#include <stdexcept>
+#include <unordered_map>
+
+namespace physeme::contact {
+namespace {
+
+using Vec12 = Eigen::Matrix<double, 12, 1>;
+using Mat12 = Eigen::Matrix<double, 12, 12>;
+
+// ∇d of d = n̂·(v − a), n̂ = u/|u|, u = (b − a) × (c − a), for any scalar
+// type (instantiated with an autodiff scalar to get the exact Hessian):
+//   ∇_v d = n̂, ∇_b d = (c − a) × g, ∇_c d = g × (b − a), ∇_a d = −(sum of the others),
+// with g = ∂d/∂u = (e − d n̂)/|u|, e = v − a.
+template <typename S>
+Eigen::Matrix<S, 12, 1> PlaneDistanceGradient(const Eigen::Matrix<S, 12, 1>& q, S* distance) {
+  using V3 = Eigen::Matrix<S, 3, 1>;
+  const V3 v = q.template segment<3>(0), a = q.template segment<3>(3),
+           b = q.template segment<3>(6), c = q.template segment<3>(9);
+  const V3 u = (b - a).cross(c - a);
+  const S w = sqrt(u.squaredNorm());
+  const V3 n = u / w;
+  const V3 e = v - a;
+  const S d = n.dot(e);
+  const V3 g = (e - d * n) / w;
+  Eigen::Matrix<S, 12, 1> out;
+  const V3 gb = (c - a).cross(g), gc = g.cross(b - a);
+  out.template segment<3>(0) = n;
+  out.template segment<3>(6) = gb;
+  out.template segment<3>(9) = gc;
+  out.template segment<3>(3) = -n - gb - gc;
+  if (distance) *distance = d;
+  return out;
+}
+
+// ∇p of the penetration p of vertex v through the feature `region` of
+// triangle (a, b, c) (0 face: p = −d; 1..3 vertex a/b/c: p = |v − x_k|;
+// 4..6 edge ab/bc/ca: p = distance of v to the edge's line), any scalar type.
+template <typename S>
+Eigen::Matrix<S, 12, 1> PenetrationGradient(const Eigen::Matrix<S, 12, 1>& q, int region, S* pen) {
+  using V3 = Eigen::Matrix<S, 3, 1>;
+  Eigen::Matrix<S, 12, 1> out = Eigen::Matrix<S, 12, 1>::Zero();
+  if (region == 0) {
+    S d;
+    out = -PlaneDistanceGradient<S>(q, &d);
+    *pen = -d;
+    return out;
+  }
+  const V3 v = q.template segment<3>(0);
+  if (region <= 3) {
+    const V3 w = v - q.template segment<3>(3 * region);
+    const S r = sqrt(w.squaredNorm());
+    const V3 m = w / r;
+    out.template segment<3>(0) = m;
+    out.template segment<3>(3 * region) = -m;
+    *pen = r;
+    return out;
+  }
+  const int i = 1 + (region - 4), j = 1 + (region - 3) % 3;
+  const V3 xi = q.template segment<3>(3 * i), xj = q.template segment<3>(3 * j);
+  const V3 u = xj - xi;
+  const S s = (v - xi).dot(u) / u.squaredNorm();
+  const V3 w = v - xi - s * u;
+  const S r = sqrt(w.squaredNorm());
+  const V3 m = w / r;
+  out.template segment<3>(0) = m;
+  out.template segment<3>(3 * i) = -(S(1) - s) * m;
+  out.template segment<3>(3 * j) = -s * m;
+  *pen = r;
+  return out;
+}
+
+template <int N>
+Eigen::Matrix<double, N, N> ProjectPsd(const Eigen::Matrix<double, N, N>& h) {
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, N, N>> eig(0.5 * (h + h.transpose()));
+  Eigen::Matrix<double, N, 1> lambda = eig.eigenvalues().cwiseMax(0.0);
+  return eig.eigenvectors() * lambda.asDiagonal() * eig.eigenvectors().transpose();
+}
+
+// Closest point on triangle (a, b, c) to p (Ericson, Real-Time Collision
+// Detection §5.1.5). region: 0 face, 1..3 vertex a/b/c, 4..6 edge ab/bc/ca.
+Eigen::Vector3d ClosestOnTriangle(const Eigen::Vector3d& p, const Eigen::Vector3d& a,
+                                  const Eigen::Vector3d& b, const Eigen::Vector3d& c, int* region) {
+  const Eigen::Vector3d ab = b - a, ac = c - a, ap = p - a;
+  const double d1 = ab.dot(ap), d2 = ac.dot(ap);
+  if (d1 <= 0 && d2 <= 0) return *region = 1, a;
+  const Eigen::Vector3d bp = p - b;
+  const double d3 = ab.dot(bp), d4 = ac.dot(bp);
+  if (d3 >= 0 && d4 <= d3) return *region = 2, b;
+  const double vc = d1 * d4 - d3 * d2;
+  if (vc <= 0 && d1 >= 0 && d3 <= 0) {
+    *region = 4;
+    return a + (d1 / (d1 - d3)) * ab;
+  }
+  const Eigen::Vector3d cp = p - c;
+  const double d5 = ab.dot(cp), d6 = ac.dot(cp);
+  if (d6 >= 0 && d5 <= d6) return *region = 3, c;
+  const double vb = d5 * d2 - d1 * d6;
+  if (vb <= 0 && d2 >= 0 && d6 <= 0) {
+    *region = 6;
+    return a + (d2 / (d2 - d6)) * ac;
+  }
+  const double va = d3 * d6 - d5 * d4;
+  if (va <= 0 && (d4 - d3) >= 0 && (d5 - d6) >= 0) {
+    *region = 5;
+    return b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b);
+  }
+  const double denom = 1.0 / (va + vb + vc);
+  *region = 0;
+  return a + ab * (vb * denom) + ac * (vc * denom);
+}
+
+struct CellKey {
+  long x, y, z;
+  bool operator==(const CellKey& o) const { return x == o.x && y == o.y && z == o.z; }
+};
+struct CellHash {
+  size_t operator()(const CellKey& k) const {
+    return static_cast<size_t>(k.x * 73856093L ^ k.y * 19349663L ^ k.z * 83492791L);
+  }
+};
+
+}  // namespace
+
+bool ContactOptions::IsValid(std::string* why) const {
+  auto fail = [&](const char* m) {
+    if (why) *why = m;
+    return false;
+  };
+  if (!(stiffness > 0.0 && std::isfinite(stiffness))) return fail("stiffness must be > 0");
+  if (!(max_depth > 0.0 && std::isfinite(max_depth))) return fail("max_depth must be > 0");
+  if (!(candidate_margin >= 0.0 && std::isfinite(candidate_margin)))
+    return fail("candidate_margin must be ≥ 0");
+  if (exclusion_rings < 1) return fail("exclusion_rings must be ≥ 1");
+  return true;
+}
+
+Penalty CubicPenalty(double p, double scale) {
+  Penalty out;
+  if (p <= 0.0) return out;
+  out.energy = scale * p * p * p / 3.0;
+  out.first = scale * p * p;
+  out.second = 2.0 * scale * p;
+  return out;
+}
+
+double PlaneDistance(const Eigen::Vector3d& v, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+                     const Eigen::Vector3d& c, Vec12* gradient) {
+  Vec12 q;
+  q << v, a, b, c;
+  double d = 0.0;
+  Vec12 g = PlaneDistanceGradient<double>(q, &d);
+  if (gradient) *gradient = g;
+  return d;
+}
+
+PointTriangleTerm FeaturePenalty(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                 const Eigen::Vector3d& b, const Eigen::Vector3d& c, int region,
+                                 double scale, bool project) {
+  PointTriangleTerm out;
+  if (region < 0 || region > 6) throw std::invalid_argument("FeaturePenalty: region must be in [0, 6]");
+  using AD = Eigen::AutoDiffScalar<Vec12>;
+  Eigen::Matrix<AD, 12, 1> qa;
+  Vec12 qd;
+  qd << v, a, b, c;
+  for (int i = 0; i < 12; ++i) qa(i) = AD(qd(i), 12, i);
+  AD pen_ad;
+  // Exact Hessian of p by forward-mode differentiation of its gradient.
+  const Eigen::Matrix<AD, 12, 1> grad = PenetrationGradient<AD>(qa, region, &pen_ad);
+  const double p = pen_ad.value();
+  if (!(p > 0.0) || !std::isfinite(p)) return out;
+  Vec12 g;
+  Mat12 hp;
+  for (int i = 0; i < 12; ++i) {
+    g(i) = grad(i).value();
+    hp.row(i) = grad(i).derivatives().transpose();
+  }
+  const Penalty pen = CubicPenalty(p, scale);
+  out.active = true;
+  out.penetration = p;
+  out.energy = pen.energy;
+  out.gradient = pen.first * g;
+  const Mat12 h = pen.second * g * g.transpose() + pen.first * 0.5 * (hp + hp.transpose());
+  out.hessian = project ? ProjectPsd<12>(h) : h;
+  return out;
+}
+
+PointTriangleTerm PointTrianglePenalty(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                       const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                                       double scale, double max_depth, bool project) {
+  const Eigen::Vector3d u = (b - a).cross(c - a);
+  const double w = u.norm();
+  if (!(w > 0.0)) return {};
+  const Eigen::Vector3d n = u / w;
+  const double d = n.dot(v - a);
+  if (!(d < 0.0 && d > -max_depth)) return {};
+  // Inside test on the projection (barycentric signs).
+  const Eigen::Vector3d q = v - d * n;
+  if (n.dot((b - a).cross(q - a)) < 0.0 || n.dot((c - b).cross(q - b)) < 0.0 ||
+      n.dot((a - c).cross(q - c)) < 0.0)
+    return {};
+  return FeaturePenalty(v, a, b, c, 0, scale, project);
+}
+
+// --- rigid meshes ------------------------------------------------------------
+
+RigidMesh::RigidMesh(std::string name, Eigen::Matrix<double, Eigen::Dynamic, 3> vertices,
+                     Eigen::Matrix<int, Eigen::Dynamic, 3> triangles)
+    : name_(std::move(name)), vertices_(std::move(vertices)), triangles_(std::move(triangles)) {
+  const std::string what = "rigid mesh '" + name_ + "'";
+  if (vertices_.rows() < 3 || triangles_.rows() < 1)
+    throw std::invalid_argument(what + " needs at least 3 vertices and 1 triangle");
+  if (!vertices_.allFinite()) throw std::invalid_argument(what + " has non-finite vertices");
+  const int nv = static_cast<int>(vertices_.rows());
+  const int nt = static_cast<int>(triangles_.rows());
+  face_normals_.resize(nt);
+  vertex_normals_.assign(nv, Eigen::Vector3d::Zero());
+  edge_normals_.resize(nt);
+  edge_boundary_.resize(nt);
+  vertex_boundary_.assign(nv, 0);
+  std::map<std::pair<int, int>, std::vector<std::pair<int, int>>> edges;  // (lo, hi) → (tri, edge)
+  for (int t = 0; t < nt; ++t) {
+    for (int k = 0; k < 3; ++k)
+      if (triangles_(t, k) < 0 || triangles_(t, k) >= nv)
+        throw std::invalid_argument(what + ": triangle " + std::to_string(t) +
+                                    " has vertex index " + std::to_string(triangles_(t, k)) +
+                                    " outside [0, " + std::to_string(nv) + ")");
+    const Eigen::Vector3d a = vertices_.row(triangles_(t, 0)), b = vertices_.row(triangles_(t, 1)),
+                          c = vertices_.row(triangles_(t, 2));
+    const Eigen::Vector3d u = (b - a).cross(c - a);
+    if (!(u.norm() > 0.0))
+      throw std::invalid_argument(what + ": triangle " + std::to_string(t) + " is degenerate");
+    face_normals_[t] = u.normalized();
+    for (int k = 0; k < 3; ++k) {
+      const int i = triangles_(t, k), j = triangles_(t, (k + 1) % 3), l = triangles_(t, (k + 2) % 3);
+      const Eigen::Vector3d e1 = (vertices_.row(j) - vertices_.row(i)).normalized();
+      const Eigen::Vector3d e2 = (vertices_.row(l) - vertices_.row(i)).normalized();
+      const double angle = std::acos(std::clamp(e1.dot(e2), -1.0, 1.0));
+      vertex_normals_[i] += angle * face_normals_[t];
+      edges[{std::min(i, j), std::max(i, j)}].push_back({t, k});
+    }
+  }
+  for (const auto& [edge, uses] : edges) {
+    Eigen::Vector3d n = Eigen::Vector3d::Zero();
+    for (const auto& [t, k] : uses) n += face_normals_[t];
+    const bool boundary = uses.size() != 2;
+    if (boundary) {
+      closed_ = false;
+      vertex_boundary_[edge.first] = vertex_boundary_[edge.second] = 1;
+    }
+    for (const auto& [t, k] : uses) {
+      edge_normals_[t][k] = n;
+      edge_boundary_[t][k] = boundary;
+    }
+  }
+  for (auto& n : vertex_normals_) n.normalize();
+  box_ = Eigen::AlignedBox3d();
+  for (int i = 0; i < nv; ++i) box_.extend(Eigen::Vector3d(vertices_.row(i).transpose()));
+}
+
+RigidMesh::Distance RigidMesh::SignedDistance(const Eigen::Vector3d& y) const {
+  Distance out;
+  double best = std::numeric_limits<double>::infinity();
+  int best_t = -1, best_region = 0;
+  Eigen::Vector3d best_point = Eigen::Vector3d::Zero();
+  for (int t = 0; t < triangles_.rows(); ++t) {
+    int region = 0;
+    const Eigen::Vector3d c = ClosestOnTriangle(y, vertices_.row(triangles_(t, 0)).transpose(),
+                                                vertices_.row(triangles_(t, 1)).transpose(),
+                                                vertices_.row(triangles_(t, 2)).transpose(), &region);
+    const double r2 = (y - c).squaredNorm();
+    // Ties (a point over an edge between coplanar faces) go to the face.
+    const bool tie = std::isfinite(best) && std::abs(r2 - best) <= 1e-12 * best;
+    if ((r2 < best && !tie) || (tie && region == 0 && best_region != 0)) {
+      best = r2;
+      best_t = t;
+      best_region = region;
+      best_point = c;
+    }
+  }
+  Eigen::Vector3d normal;
+  bool boundary = false;
+  Eigen::Vector3d edge_direction = Eigen::Vector3d::Zero();
+  if (best_region == 0) {
+    normal = face_normals_[best_t];
+  } else if (best_region <= 3) {
+    const int v = triangles_(best_t, best_region - 1);
+    normal = vertex_normals_[v];
+    boundary = vertex_boundary_[v];
+  } else {
+    const int k = best_region - 4;
+    normal = edge_normals_[best_t][k];
+    boundary = edge_boundary_[best_t][k];
+    edge_direction = (vertices_.row(triangles_(best_t, (k + 1) % 3)) -
+                      vertices_.row(triangles_(best_t, k)))
+                         .transpose()
+                         .normalized();
+  }
+  if (boundary && !closed_) return out;
+  const Eigen::Vector3d r = y - best_point;
+  const double dist = r.norm();
+  out.valid = true;
+  if (best_region == 0 || dist < 1e-12) {
+    // Plane of the face: φ = n·(y − c), no curvature.
+    out.phi = normal.dot(r);
+    out.gradient = normal;
+    return out;
+  }
+  const double sign = normal.dot(r) >= 0.0 ? 1.0 : -1.0;
+  const Eigen::Vector3d m = r / dist;
+  out.phi = sign * dist;
+  out.gradient = sign * m;
+  Eigen::Matrix3d p = Eigen::Matrix3d::Identity() - m * m.transpose();
+  if (best_region > 3) p -= edge_direction * edge_direction.transpose();
+  out.hessian = sign * p / dist;
+  return out;
+}
+
+RigidMesh ReadObj(const std::string& path, double scale) {
+  std::ifstream in(path);
+  if (!in) throw std::invalid_argument("cannot open OBJ file " + path);
+  if (!(scale > 0.0 && std::isfinite(scale)))
+    throw std::invalid_argument("OBJ scale must be > 0");
+  std::vector<Eigen::Vector3d> v;
+  std::vector<Eigen::Vector3i> f;
+  std::string line;
+  int number = 0;
+  while (std::getline(in, line)) {
+    ++number;
+    std::istringstream s(line);
+    std::string tag;
+    if (!(s >> tag)) continue;
+    auto where = [&] { return path + ":" + std::to_string(number); };
+    if (tag == "v") {
+      Eigen::Vector3d p;
+      if (!(s >> p(0) >> p(1) >> p(2)) || !p.allFinite())
+        throw std::invalid_argument(where() + ": a vertex needs 3 finite numbers");
+      v.push_back(scale * p);
+    } else if (tag == "f") {
+      std::vector<int> poly;
+      std::string token;
+      while (s >> token) {
+        const int index = std::stoi(token.substr(0, token.find('/')));
+        poly.push_back(index > 0 ? index - 1 : static_cast<int>(v.size()) + index);
+      }
+      if (poly.size() < 3) throw std::invalid_argument(where() + ": a face needs ≥ 3 vertices");
+      for (size_t k = 1; k + 1 < poly.size(); ++k) f.emplace_back(poly[0], poly[k], poly[k + 1]);
+    }
+  }
+  Eigen::Matrix<double, Eigen::Dynamic, 3> vertices(v.size(), 3);
+  Eigen::Matrix<int, Eigen::Dynamic, 3> triangles(f.size(), 3);
+  for (size_t i = 0; i < v.size(); ++i) vertices.row(i) = v[i].transpose();
+  for (size_t i = 0; i < f.size(); ++i) triangles.row(i) = f[i].transpose();
+  std::string name = path.substr(path.find_last_of('/') + 1);
+  return RigidMesh(name, std::move(vertices), std::move(triangles));
+}
+
+// --- the deformable surface ---------------------------------------------------
+
+SurfaceContact::SurfaceContact(const mesh::TetMesh& mesh, const mesh::TriangleMatrix& triangles,
+                               ContactOptions options)
+    : mesh_(mesh), triangles_(triangles), options_(options) {
+  std::string why;
+  if (!options_.IsValid(&why)) throw std::invalid_argument("ContactOptions: " + why);
+  const int n = mesh.num_nodes();
+  area_.assign(n, 0.0);
+  std::vector<std::vector<int>> neighbors(n);
+  const mesh::NodeMatrix& rest = mesh.rest_positions();
+  for (int t = 0; t < triangles_.rows(); ++t) {
+    for (int k = 0; k < 3; ++k)
+      if (triangles_(t, k) < 0 || triangles_(t, k) >= n)
+        throw std::invalid_argument("contact surface triangle " + std::to_string(t) +
+                                    " has node " + std::to_string(triangles_(t, k)) +
+                                    " outside the mesh");
+    const Eigen::Vector3d a = rest.row(triangles_(t, 0)), b = rest.row(triangles_(t, 1)),
+                          c = rest.row(triangles_(t, 2));
+    const double area = 0.5 * (b - a).cross(c - a).norm();
+    for (int k = 0; k < 3; ++k) {
+      area_[triangles_(t, k)] += area / 3.0;
+      neighbors[triangles_(t, k)].push_back(triangles_(t, (k + 1) % 3));
+      neighbors[triangles_(t, k)].push_back(triangles_(t, (k + 2) % 3));
+    }
+  }
+  std::vector<char> on_surface(n, 0);
+  for (int t = 0; t < triangles_.rows(); ++t)
+    for (int k = 0; k < 3; ++k) on_surface[triangles_(t, k)] = 1;
+  for (int i = 0; i < n; ++i)
+    if (on_surface[i]) vertices_.push_back(i);
+  // Rings around each vertex (breadth first over surface edges).
+  nearby_.assign(n, {});
+  std::vector<int> mark(n, -1);
+  for (int v : vertices_) {
+    std::vector<int> frontier{v}, all{v};
+    mark[v] = v;
+    for (int ring = 0; ring < options_.exclusion_rings; ++ring) {
+      std::vector<int> next;
+      for (int u : frontier)
+        for (int w : neighbors[u])
+          if (mark[w] != v) {
+            mark[w] = v;
+            next.push_back(w);
+            all.push_back(w);
+          }
+      frontier = std::move(next);
+    }
+    std::sort(all.begin(), all.end());
+    nearby_[v] = std::move(all);
+  }
+  // Edge mates (the other triangle on each edge) for the edge pseudo-normals.
+  edge_mate_.assign(triangles_.rows(), {-1, -1, -1});
+  {
+    std::map<std::pair<int, int>, std::pair<int, int>> first;  // edge → (triangle, k)
+    for (int t = 0; t < triangles_.rows(); ++t)
+      for (int k = 0; k < 3; ++k) {
+        const int i = triangles_(t, k), j = triangles_(t, (k + 1) % 3);
+        const std::pair<int, int> key{std::min(i, j), std::max(i, j)};
+        auto it = first.find(key);
+        if (it == first.end()) {
+          first[key] = {t, k};
+        } else {
+          edge_mate_[t][k] = it->second.first;
+          edge_mate_[it->second.first][it->second.second] = t;
+        }
+      }
+  }
+  // Pairs that would count at rest are the surface's own shape, never contact.
+  if (options_.self_contact) {
+    std::vector<Eigen::Vector3d> face, vertex;
+    Normals(rest, &face, &vertex);
+    for (const auto& [v, t] : RawCandidates(rest)) {
+      int region = 0;
+      const Eigen::Vector3d p = rest.row(v).transpose();
+      const Eigen::Vector3d c = ClosestOnTriangle(p, rest.row(triangles_(t, 0)).transpose(),
+                                                  rest.row(triangles_(t, 1)).transpose(),
+                                                  rest.row(triangles_(t, 2)).transpose(), &region);
+      const double r = (p - c).norm();
+      if (r < options_.max_depth && (p - c).dot(PseudoNormal(t, region, face, vertex)) <= 0.0)
+        excluded_at_rest_.emplace_back(v, t);
+    }
+    std::sort(excluded_at_rest_.begin(), excluded_at_rest_.end());
+  }
+}
+
+std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeMatrix& x) const {
+  std::vector<std::pair<int, int>> out;
+  if (triangles_.rows() == 0) return out;
+  const double inflate = options_.max_depth + options_.candidate_margin;
+  // Cell size: the mean triangle box size plus the inflation.
+  double mean = 0.0;
+  std::vector<Eigen::AlignedBox3d> boxes(triangles_.rows());
+  for (int t = 0; t < triangles_.rows(); ++t) {
+    for (int k = 0; k < 3; ++k) boxes[t].extend(Eigen::Vector3d(x.row(triangles_(t, k)).transpose()));
+    mean += boxes[t].sizes().maxCoeff();
+  }
+  const double cell = mean / triangles_.rows() + 2.0 * inflate;
+  auto key = [cell](const Eigen::Vector3d& p) {
+    return CellKey{static_cast<long>(std::floor(p.x() / cell)),
+                   static_cast<long>(std::floor(p.y() / cell)),
+                   static_cast<long>(std::floor(p.z() / cell))};
+  };
+  std::unordered_map<CellKey, std::vector<int>, CellHash> grid;
+  for (int t = 0; t < triangles_.rows(); ++t) {
+    const CellKey lo = key(boxes[t].min().array() - inflate);
+    const CellKey hi = key(boxes[t].max().array() + inflate);
+    for (long i = lo.x; i <= hi.x; ++i)
+      for (long j = lo.y; j <= hi.y; ++j)
+        for (long k = lo.z; k <= hi.z; ++k) grid[{i, j, k}].push_back(t);
+  }
+  for (int v : vertices_) {
+    const Eigen::Vector3d p = x.row(v).transpose();
+    auto it = grid.find(key(p));
+    if (it == grid.end()) continue;
+    const std::vector<int>& near = nearby_[v];
+    for (int t : it->second) {
+      if (boxes[t].exteriorDistance(p) > inflate) continue;
+      bool adjacent = false;
+      for (int k = 0; k < 3 && !adjacent; ++k)
+        adjacent = std::binary_search(near.begin(), near.end(), triangles_(t, k));
+      if (!adjacent) out.emplace_back(v, t);
+    }
+  }
+  return out;
+}
+
+void SurfaceContact::Normals(const mesh::NodeMatrix& x, std::vector<Eigen::Vector3d>* face,
+                             std::vector<Eigen::Vector3d>* vertex) const {
+  face->assign(triangles_.rows(), Eigen::Vector3d::Zero());
+  vertex->assign(mesh_.num_nodes(), Eigen::Vector3d::Zero());
+  for (int t = 0; t < triangles_.rows(); ++t) {
+    const Eigen::Vector3d a = x.row(triangles_(t, 0)), b = x.row(triangles_(t, 1)),
+                          c = x.row(triangles_(t, 2));
+    const Eigen::Vector3d u = (b - a).cross(c - a);
+    const double w = u.norm();
+    if (!(w > 0.0)) continue;
+    (*face)[t] = u / w;
+    const Eigen::Vector3d corner[3] = {a, b, c};
+    for (int k = 0; k < 3; ++k) {
+      const Eigen::Vector3d e1 = (corner[(k + 1) % 3] - corner[k]).normalized();
+      const Eigen::Vector3d e2 = (corner[(k + 2) % 3] - corner[k]).normalized();
+      (*vertex)[triangles_(t, k)] += std::acos(std::clamp(e1.dot(e2), -1.0, 1.0)) * (*face)[t];
+    }
+  }
+}
+
+Eigen::Vector3d SurfaceContact::PseudoNormal(int t, int region,
+                                             const std::vector<Eigen::Vector3d>& face,
+                                             const std::vector<Eigen::Vector3d>& vertex) const {
+  if (region == 0) return face[t];
+  if (region <= 3) return vertex[triangles_(t, region - 1)];
+  const int k = region - 4;
+  const int mate = edge_mate_[t][k];
+  return mate >= 0 ? Eigen::Vector3d(face[t] + face[mate]) : face[t];
+}
+
+void SurfaceContact::UpdateCandidates(const mesh::NodeMatrix& x) {
+  candidates_.clear();
+  if (!options_.self_contact) return;
+  for (const auto& pair : RawCandidates(x))
+    if (!std::binary_search(excluded_at_rest_.begin(), excluded_at_rest_.end(), pair))
+      candidates_.push_back(pair);
+}
+
+ContactEvaluation SurfaceContact::Evaluate(const mesh::NodeMatrix& x, mesh::NodeMatrix* gradient,
+                                           std::vector<HessianBlock>* hessian, bool project) const {
+  ContactEvaluation out;
+  const double k = options_.stiffness;
+  // Per vertex: the closest feature over its candidate triangles; inside
+  // when (x_v − c)·N < 0 with N that feature's pseudo-normal at x.
+  std::vector<Eigen::Vector3d> face_normal;
+  std::vector<Eigen::Vector3d> vertex_normal;
+  if (!candidates_.empty()) Normals(x, &face_normal, &vertex_normal);
+  for (size_t begin = 0; begin < candidates_.size();) {
+    const int v = candidates_[begin].first;
+    size_t end = begin;
+    while (end < candidates_.size() && candidates_[end].first == v) ++end;
+    const Eigen::Vector3d p = x.row(v).transpose();
+    double best = std::numeric_limits<double>::infinity();
+    int best_t = -1, best_region = 0;
+    Eigen::Vector3d best_point = Eigen::Vector3d::Zero();
+    for (size_t i = begin; i < end; ++i) {
+      const int t = candidates_[i].second;
+      int region = 0;
+      const Eigen::Vector3d c = ClosestOnTriangle(p, x.row(triangles_(t, 0)).transpose(),
+                                                  x.row(triangles_(t, 1)).transpose(),
+                                                  x.row(triangles_(t, 2)).transpose(), &region);
+      const double r2 = (p - c).squaredNorm();
+      const bool tie = std::isfinite(best) && std::abs(r2 - best) <= 1e-12 * best;
+      if ((r2 < best && !tie) || (tie && region == 0 && best_region != 0)) {
+        best = r2;
+        best_t = t;
+        best_region = region;
+        best_point = c;
+      }
+    }
+    begin = end;
+    if (best_t < 0 || !(best < options_.max_depth * options_.max_depth) || best == 0.0) continue;
+    if ((p - best_point).dot(PseudoNormal(best_t, best_region, face_normal, vertex_normal)) >= 0.0)
+      continue;
+    const std::array<int, 4> nodes{v, triangles_(best_t, 0), triangles_(best_t, 1),
+                                   triangles_(best_t, 2)};
+    const PointTriangleTerm term =
+        FeaturePenalty(p, x.row(nodes[1]).transpose(), x.row(nodes[2]).transpose(),
+                       x.row(nodes[3]).transpose(), best_region, k * area_[v], project);
+    if (!term.active) continue;
+    out.energy += term.energy;
+    out.active += 1;
+    out.max_penetration = std::max(out.max_penetration, term.penetration);
+    if (gradient)
+      for (int i = 0; i < 4; ++i) gradient->row(nodes[i]) += term.gradient.segment<3>(3 * i).transpose();
+    if (hessian) {
+      HessianBlock block;
+      block.nodes = nodes;
+      block.count = 4;
+      block.h = term.hessian;
+      hessian->push_back(block);
+    }
+  }
+  for (const Obstacle& obstacle : obstacles_) {
+    const RigidMesh& rigid = *obstacle.mesh;
+    const Eigen::Isometry3d inverse = obstacle.pose.inverse();
+    const Eigen::Matrix3d rotation = obstacle.pose.linear();
+    Eigen::AlignedBox3d box = rigid.box();
+    box.min().array() -= options_.max_depth;
+    box.max().array() += options_.max_depth;
+    for (int v : vertices_) {
+      if (mesh_.role(v) != mesh::NodeRole::kFree) continue;
+      const Eigen::Vector3d y = inverse * Eigen::Vector3d(x.row(v).transpose());
+      if (!box.contains(y)) continue;
+      const RigidMesh::Distance d = rigid.SignedDistance(y);
+      if (!d.valid || d.phi >= 0.0) continue;
+      if (!rigid.closed() && d.phi <= -options_.max_depth) continue;
+      const Penalty pen = CubicPenalty(-d.phi, k * area_[v]);
+      out.energy += pen.energy;
+      out.active += 1;
+      out.max_penetration = std::max(out.max_penetration, -d.phi);
+      const Eigen::Vector3d g = rotation * d.gradient;
+      if (gradient) gradient->row(v) += -pen.first * g.transpose();
+      if (hessian) {
+        const Eigen::Matrix3d h = pen.second * g * g.transpose() -
+                                  pen.first * rotation * d.hessian * rotation.transpose();
+        HessianBlock block;
+        block.nodes = {v, 0, 0, 0};
+        block.count = 1;
+        block.h.topLeftCorner<3, 3>() = project ? ProjectPsd<3>(h) : h;
+        hessian->push_back(block);
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace physeme::contact

@@ -1,0 +1,202 @@
+// Penalty contact for the flesh's free surface: against itself (lip on lip)
+// and against rigid triangle meshes (teeth, external objects).
+//
+// Every contact is a vertex of the deformable surface that penetrates a
+// surface by p > 0 metres. Its energy is the C² penalty
+//
+//   E = k · A_v · p³ / 3       (k in Pa/m², A_v the vertex's rest area, m²)
+//
+// so the contact pressure is k p² (k = 1e12: 10 kPa at 0.1 mm) and energy,
+// force and stiffness all vanish continuously at first touch. No unilateral
+// constraint is ever imposed: the penalty is an energy like the flesh's own,
+// minimized by the same Newton solve, with a PSD Hessian (the exact one,
+// projected on its non-negative eigenvalues) so the Newton system stays SPD.
+//
+// Self contact: a surface vertex v penetrates by p = its distance to the
+// closest point c over its candidate triangles when it lies behind that
+// feature ((x_v − c)·N < 0, N the face, edge or vertex pseudo-normal at the
+// current shape) and p < max_depth; p is then the plane distance (face),
+// the distance to an edge's line or to a vertex, continuous as the closest
+// feature changes. Pairs (v, t) are excluded when t has a vertex within
+// `exclusion_rings` edge rings of v on the surface, or when v is already
+// behind t at the rest shape (the surface's own folds and the mouth
+// corners, where upper and lower lip meet). Candidate pairs come from a
+// spatial hash of the triangles' boxes inflated by max_depth + candidate_margin
+// (UpdateCandidates, once per Newton iteration); Evaluate then tests every
+// candidate exactly, so line-search trials see contacts that start inside a
+// step.
+//
+// Rigid meshes: p = −φ with φ the signed distance to the mesh (closest point
+// over all triangles, sign from angle-weighted pseudo-normals). A closed mesh
+// (every edge shared by two triangles) counts every penetration; an open one
+// (teeth) only those whose closest point is not on its boundary and that are
+// shallower than max_depth. A rigid mesh lives in its own frame and is placed
+// by a pose (model_from_object).
+//
+// User errors (bad indices, non-finite vertices, invalid options) throw
+// std::invalid_argument. SurfaceContact is not thread-safe.
+#pragma once
+
+#include <Eigen/Core>
+#include <Eigen/Geometry>
+#include <array>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "physeme/mesh/tet_mesh.h"
+
+namespace physeme::contact {
+
+struct ContactOptions {
+  // k of E = k A p³ / 3, Pa/m² (pressure k p² at penetration p).
+  double stiffness = 1e12;
+  // Self and open-mesh penetrations deeper than this (m) are ignored (a
+  // vertex that deep is on the far side of a thin part, not touching it).
+  double max_depth = 2e-3;
+  // Self-contact candidates: triangles whose box, inflated by max_depth +
+  // this (m), holds the vertex.
+  double candidate_margin = 2e-3;
+  // Self contact: surface edge rings around a vertex whose triangles it never
+  // touches.
+  int exclusion_rings = 2;
+  // Vertices against the surface's own triangles.
+  bool self_contact = true;
+
+  bool IsValid(std::string* why) const;
+};
+
+// The penalty energy of penetration p ≥ 0 for k·A = `scale`, and its first
+// and second derivatives with respect to p.
+struct Penalty {
+  double energy = 0.0, first = 0.0, second = 0.0;
+};
+Penalty CubicPenalty(double penetration, double scale);
+
+// One vertex–triangle term (self contact). Dofs: x_v, x_a, x_b, x_c.
+struct PointTriangleTerm {
+  bool active = false;
+  double penetration = 0.0;  // m
+  double energy = 0.0;       // J
+  Eigen::Matrix<double, 12, 1> gradient = Eigen::Matrix<double, 12, 1>::Zero();   // ∂E/∂x
+  Eigen::Matrix<double, 12, 12> hessian = Eigen::Matrix<double, 12, 12>::Zero();  // PSD
+};
+// `scale` = k·A_v. With project = false the exact Hessian is returned.
+PointTriangleTerm PointTrianglePenalty(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                       const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                                       double scale, double max_depth, bool project = true);
+// The penalty of vertex v through one feature of triangle (a, b, c) it is
+// closest to: region 0 = the face (p = −d, d the signed plane distance),
+// 1..3 = vertex a/b/c (p = |v − x_k|), 4..6 = edge ab/bc/ca (p = distance to
+// the edge's line). The caller decides that v is inside (pseudo-normals);
+// inactive when p ≤ 0.
+PointTriangleTerm FeaturePenalty(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                 const Eigen::Vector3d& b, const Eigen::Vector3d& c, int region,
+                                 double scale, bool project = true);
+// Signed distance d of v to the plane of (a, b, c) and its gradient (12).
+double PlaneDistance(const Eigen::Vector3d& v, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
+                     const Eigen::Vector3d& c, Eigen::Matrix<double, 12, 1>* gradient);
+
+// A rigid triangle mesh in its own frame.
+class RigidMesh {
+ public:
+  // vertices: #v × 3 (m), triangles: #t × 3 counter-clockwise seen from
+  // outside. Throws std::invalid_argument on bad indices, non-finite or
+  // degenerate input.
+  RigidMesh(std::string name, Eigen::Matrix<double, Eigen::Dynamic, 3> vertices,
+            Eigen::Matrix<int, Eigen::Dynamic, 3> triangles);
+
+  const std::string& name() const { return name_; }
+  bool closed() const { return closed_; }
+  const Eigen::Matrix<double, Eigen::Dynamic, 3>& vertices() const { return vertices_; }
+  const Eigen::Matrix<int, Eigen::Dynamic, 3>& triangles() const { return triangles_; }
+
+  struct Distance {
+    bool valid = false;        // False: open mesh and the closest point is on its boundary.
+    double phi = 0.0;          // Signed distance, m (> 0 outside).
+    Eigen::Vector3d gradient = Eigen::Vector3d::Zero();  // ∂φ/∂y
+    Eigen::Matrix3d hessian = Eigen::Matrix3d::Zero();   // ∂²φ/∂y²
+  };
+  // Signed distance of y (object frame) to the surface.
+  Distance SignedDistance(const Eigen::Vector3d& y) const;
+  // Axis-aligned box of the vertices (object frame).
+  const Eigen::AlignedBox3d& box() const { return box_; }
+
+ private:
+  std::string name_;
+  Eigen::Matrix<double, Eigen::Dynamic, 3> vertices_;
+  Eigen::Matrix<int, Eigen::Dynamic, 3> triangles_;
+  std::vector<Eigen::Vector3d> face_normals_, vertex_normals_;
+  std::vector<std::array<Eigen::Vector3d, 3>> edge_normals_;  // Per triangle edge (ab, bc, ca).
+  std::vector<std::array<bool, 3>> edge_boundary_;
+  std::vector<char> vertex_boundary_;
+  Eigen::AlignedBox3d box_;
+  bool closed_ = true;
+};
+
+// Reads a Wavefront OBJ (v and f lines; polygons fanned into triangles;
+// texture/normal indices ignored) scaled by `scale` (e.g. 1e-3 for mm).
+// Throws std::invalid_argument naming the line.
+RigidMesh ReadObj(const std::string& path, double scale = 1.0);
+
+// A rigid mesh placed in the model frame.
+struct Obstacle {
+  const RigidMesh* mesh = nullptr;
+  Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();  // model_from_object
+};
+
+// One Hessian contribution: up to 4 nodes, the 3·count × 3·count block.
+struct HessianBlock {
+  std::array<int, 4> nodes{};
+  int count = 0;
+  Eigen::Matrix<double, 12, 12> h = Eigen::Matrix<double, 12, 12>::Zero();
+};
+
+struct ContactEvaluation {
+  double energy = 0.0;           // J
+  int active = 0;                // Terms with p > 0.
+  double max_penetration = 0.0;  // m
+};
+
+class SurfaceContact {
+ public:
+  // `triangles`: the deformable surface (node indices of `mesh`, outward
+  // oriented). Throws std::invalid_argument.
+  SurfaceContact(const mesh::TetMesh& mesh, const mesh::TriangleMatrix& triangles,
+                 ContactOptions options);
+
+  const ContactOptions& options() const { return options_; }
+  // The rigid meshes for the next evaluations (must outlive them).
+  void SetObstacles(std::vector<Obstacle> obstacles) { obstacles_ = std::move(obstacles); }
+  // Self-contact candidate pairs near x.
+  void UpdateCandidates(const mesh::NodeMatrix& x);
+  // Energy at x; adds ∂E/∂x to *gradient (#nodes × 3) and appends Hessian
+  // blocks when non-null: PSD-projected, or exact with project = false.
+  ContactEvaluation Evaluate(const mesh::NodeMatrix& x, mesh::NodeMatrix* gradient,
+                             std::vector<HessianBlock>* hessian, bool project = true) const;
+  // Every (vertex, triangle) self-contact candidate of the last update.
+  const std::vector<std::pair<int, int>>& candidates() const { return candidates_; }
+  const std::vector<int>& vertices() const { return vertices_; }
+  double vertex_area(int node) const { return area_[node]; }
+
+ private:
+  std::vector<std::pair<int, int>> RawCandidates(const mesh::NodeMatrix& x) const;
+  // Unit face normals and angle-weighted vertex normals at x.
+  void Normals(const mesh::NodeMatrix& x, std::vector<Eigen::Vector3d>* face,
+               std::vector<Eigen::Vector3d>* vertex) const;
+  Eigen::Vector3d PseudoNormal(int t, int region, const std::vector<Eigen::Vector3d>& face,
+                               const std::vector<Eigen::Vector3d>& vertex) const;
+
+  const mesh::TetMesh& mesh_;
+  mesh::TriangleMatrix triangles_;
+  ContactOptions options_;
+  std::vector<int> vertices_;            // Surface nodes, sorted.
+  std::vector<double> area_;             // Per node (0 off the surface), m².
+  std::vector<std::vector<int>> nearby_; // Per surface node: nodes within the exclusion rings (sorted).
+  std::vector<std::array<int, 3>> edge_mate_;  // Per triangle edge (ab, bc, ca): the other triangle or −1.
+  std::vector<std::pair<int, int>> excluded_at_rest_;  // Sorted (vertex, triangle).
+  std::vector<std::pair<int, int>> candidates_;
+  std::vector<Obstacle> obstacles_;
+};
+
+}  // namespace physeme::contact

@@ -1,0 +1,249 @@
+#include "contact/contact.h"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Eigenvalues>
+#include <cstdio>
+#include <fstream>
+#include <random>
+#include <stdexcept>
+
+#include "physeme/mesh/generators.h"
+
+namespace physeme::contact {
+namespace {
+
+using Vec12 = Eigen::Matrix<double, 12, 1>;
+
+TEST(CubicPenalty, DerivativesMatchFiniteDifferences) {
+  const double scale = 3e6, p = 2e-4, h = 1e-9;
+  const Penalty at = CubicPenalty(p, scale);
+  EXPECT_NEAR(at.first, (CubicPenalty(p + h, scale).energy - CubicPenalty(p - h, scale).energy) / (2 * h),
+              1e-6 * at.first);
+  EXPECT_NEAR(at.second, (CubicPenalty(p + h, scale).first - CubicPenalty(p - h, scale).first) / (2 * h),
+              1e-6 * at.second);
+  // C²: everything vanishes at first touch and outside.
+  EXPECT_EQ(CubicPenalty(0.0, scale).second, 0.0);
+  EXPECT_EQ(CubicPenalty(-1e-3, scale).energy, 0.0);
+}
+
+// A vertex 0.3 mm below a tilted triangle of ~5 mm, over its interior.
+struct Config {
+  Eigen::Vector3d v{0.0012, 0.0011, -0.0003}, a{0.0, 0.0, 0.0}, b{0.005, 0.0, 0.0004},
+      c{0.0, 0.005, -0.0002};
+};
+
+Vec12 Pack(const Config& k) {
+  Vec12 q;
+  q << k.v, k.a, k.b, k.c;
+  return q;
+}
+Config Unpack(const Vec12& q) {
+  Config k;
+  k.v = q.segment<3>(0);
+  k.a = q.segment<3>(3);
+  k.b = q.segment<3>(6);
+  k.c = q.segment<3>(9);
+  return k;
+}
+PointTriangleTerm Term(const Vec12& q, bool project = false) {
+  const Config k = Unpack(q);
+  return PointTrianglePenalty(k.v, k.a, k.b, k.c, 2e6, 2e-3, project);
+}
+
+TEST(PointTrianglePenalty, GradientAndHessianMatchFiniteDifferences) {
+  const Vec12 q = Pack(Config{});
+  const PointTriangleTerm t = Term(q);
+  ASSERT_TRUE(t.active);
+  EXPECT_GT(t.penetration, 2e-4);
+  const double h = 1e-8;
+  for (int i = 0; i < 12; ++i) {
+    Vec12 qp = q, qm = q;
+    qp(i) += h;
+    qm(i) -= h;
+    const double fd = (Term(qp).energy - Term(qm).energy) / (2 * h);
+    EXPECT_NEAR(t.gradient(i), fd, 1e-5 * t.gradient.norm()) << "dof " << i;
+    const Vec12 fd_row = (Term(qp).gradient - Term(qm).gradient) / (2 * h);
+    EXPECT_LT((t.hessian.row(i).transpose() - fd_row).norm(), 1e-5 * t.hessian.norm()) << "dof " << i;
+  }
+  // Translation invariance: the forces add up to zero.
+  Eigen::Vector3d total = Eigen::Vector3d::Zero();
+  for (int i = 0; i < 4; ++i) total += t.gradient.segment<3>(3 * i);
+  EXPECT_LT(total.norm(), 1e-12 * t.gradient.norm());
+}
+
+TEST(PointTrianglePenalty, ProjectedHessianIsPsdAndInactiveOutside) {
+  const PointTriangleTerm t = Term(Pack(Config{}), true);
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 12, 12>> eig(t.hessian);
+  EXPECT_GE(eig.eigenvalues().minCoeff(), -1e-9 * eig.eigenvalues().maxCoeff());
+  Config above;
+  above.v.z() = 0.0008;  // Outside (in front of the triangle).
+  EXPECT_FALSE(Term(Pack(above)).active);
+  Config aside;
+  aside.v = Eigen::Vector3d(0.006, 0.004, -0.0003);  // Projection outside the triangle.
+  EXPECT_FALSE(Term(Pack(aside)).active);
+  Config deep;
+  deep.v.z() = -0.003;  // Deeper than max_depth: the far side.
+  EXPECT_FALSE(Term(Pack(deep)).active);
+}
+
+// Unit cube [0, 1]³ scaled to 1 cm, outward triangles.
+RigidMesh Cube() {
+  Eigen::Matrix<double, Eigen::Dynamic, 3> v(8, 3);
+  for (int i = 0; i < 8; ++i) v.row(i) << (i & 1), (i >> 1) & 1, (i >> 2) & 1;
+  v *= 0.01;
+  Eigen::Matrix<int, Eigen::Dynamic, 3> t(12, 3);
+  t << 0, 2, 1, 1, 2, 3,  // z = 0 (normal −z)
+      4, 5, 6, 5, 7, 6,   // z = 1
+      0, 1, 4, 1, 5, 4,   // y = 0
+      2, 6, 3, 3, 6, 7,   // y = 1
+      0, 4, 2, 2, 4, 6,   // x = 0
+      1, 3, 5, 3, 7, 5;   // x = 1
+  return RigidMesh("cube", v, t);
+}
+
+TEST(RigidMesh, SignedDistanceOfACube) {
+  const RigidMesh cube = Cube();
+  EXPECT_TRUE(cube.closed());
+  auto phi = [&](double x, double y, double z) { return cube.SignedDistance({x, y, z}).phi; };
+  EXPECT_NEAR(phi(0.005, 0.005, 0.012), 0.002, 1e-12);    // above the top face
+  EXPECT_NEAR(phi(0.005, 0.005, 0.009), -0.001, 1e-12);   // inside, nearest the top
+  EXPECT_NEAR(phi(0.012, 0.005, 0.012), std::sqrt(8e-6), 1e-12);  // beside an edge
+  EXPECT_NEAR(phi(0.012, 0.013, 0.014), std::sqrt(4e-6 + 9e-6 + 16e-6), 1e-12);  // corner
+  EXPECT_NEAR(phi(0.002, 0.005, 0.005), -0.002, 1e-12);
+}
+
+TEST(RigidMesh, DistanceDerivativesMatchFiniteDifferences) {
+  const RigidMesh cube = Cube();
+  const double h = 1e-8;
+  for (const Eigen::Vector3d y : {Eigen::Vector3d(0.0043, 0.0061, 0.0113),
+                                  Eigen::Vector3d(0.0121, 0.005, 0.0132),
+                                  Eigen::Vector3d(0.0121, 0.0117, 0.0132)}) {
+    const RigidMesh::Distance d = cube.SignedDistance(y);
+    ASSERT_TRUE(d.valid);
+    for (int i = 0; i < 3; ++i) {
+      Eigen::Vector3d yp = y, ym = y;
+      yp(i) += h;
+      ym(i) -= h;
+      const RigidMesh::Distance p = cube.SignedDistance(yp), m = cube.SignedDistance(ym);
+      EXPECT_NEAR(d.gradient(i), (p.phi - m.phi) / (2 * h), 1e-6);
+      EXPECT_LT((d.hessian.col(i) - (p.gradient - m.gradient) / (2 * h)).norm(), 1e-4 * (1 + d.hessian.norm()));
+    }
+  }
+}
+
+TEST(RigidMesh, OpenMeshIgnoresItsBoundaryAndBadInputThrows) {
+  Eigen::Matrix<double, Eigen::Dynamic, 3> v(3, 3);
+  v << 0, 0, 0, 0.01, 0, 0, 0, 0.01, 0;
+  Eigen::Matrix<int, Eigen::Dynamic, 3> t(1, 3);
+  t << 0, 1, 2;
+  const RigidMesh plate("plate", v, t);
+  EXPECT_FALSE(plate.closed());
+  EXPECT_TRUE(plate.SignedDistance({0.002, 0.002, -0.001}).valid);
+  EXPECT_NEAR(plate.SignedDistance({0.002, 0.002, -0.001}).phi, -0.001, 1e-12);
+  EXPECT_FALSE(plate.SignedDistance({0.02, 0.002, -0.001}).valid);
+  t << 0, 1, 5;
+  EXPECT_THROW(RigidMesh("bad", v, t), std::invalid_argument);
+}
+
+TEST(ReadObj, ReadsPolygonsAndScales) {
+  const std::string path = ::testing::TempDir() + "/quad.obj";
+  {
+    std::ofstream out(path);
+    out << "# a quad\nv 0 0 0\nv 10 0 0\nv 10 10 0\nv 0 10 0\nvn 0 0 1\nf 1//1 2//1 3//1 4//1\n";
+  }
+  const RigidMesh quad = ReadObj(path, 1e-3);
+  EXPECT_EQ(quad.triangles().rows(), 2);
+  EXPECT_NEAR(quad.vertices()(2, 0), 0.01, 1e-15);
+  EXPECT_THROW(ReadObj(path + ".missing"), std::invalid_argument);
+}
+
+// Two 1 cm blocks stacked along z with a 1 mm gap, in one mesh.
+mesh::TetMesh TwoBlocks(double gap) {
+  mesh::BlockOptions o;
+  o.nx = 3;
+  o.ny = 3;
+  o.nz = 1;
+  o.size = Eigen::Vector3d(0.01, 0.01, 0.004);
+  mesh::TetMeshInput lower = mesh::MakeBlock(o);
+  o.origin = Eigen::Vector3d(0.0, 0.0, 0.004 + gap);
+  mesh::TetMeshInput upper = mesh::MakeBlock(o);
+  mesh::TetMeshInput in = lower;
+  const int n = static_cast<int>(lower.rest_positions.rows());
+  in.rest_positions.conservativeResize(2 * n, 3);
+  in.rest_positions.bottomRows(n) = upper.rest_positions;
+  const int t = static_cast<int>(lower.tets.rows());
+  in.tets.conservativeResize(2 * t, 4);
+  in.tets.bottomRows(t) = upper.tets.array() + n;
+  in.material_ids.assign(2 * t, 0);
+  in.muscle_ids.assign(2 * t, -1);
+  in.fibers = mesh::NodeMatrix::Zero(2 * t, 3);
+  return mesh::TetMesh::Create(in);
+}
+
+TEST(SurfaceContact, NoContactAtRestAndGradientMatchesFiniteDifferences) {
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  SurfaceContact contact(mesh, mesh.surface_triangles(), ContactOptions{});
+  mesh::NodeMatrix x = mesh.rest_positions();
+  contact.UpdateCandidates(x);
+  EXPECT_EQ(contact.Evaluate(x, nullptr, nullptr).active, 0);
+  EXPECT_EQ(contact.Evaluate(x, nullptr, nullptr).energy, 0.0);
+  // Push the upper block 1.4 mm down (0.4 mm into the lower one), with a wobble.
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> noise(-5e-5, 5e-5);
+  for (int i = 0; i < x.rows(); ++i) {
+    if (x(i, 2) > 0.0045) x(i, 2) -= 0.0014;
+    for (int c = 0; c < 3; ++c) x(i, c) += noise(rng);
+  }
+  contact.UpdateCandidates(x);
+  mesh::NodeMatrix g = mesh::NodeMatrix::Zero(x.rows(), 3);
+  std::vector<HessianBlock> blocks;
+  const ContactEvaluation e = contact.Evaluate(x, &g, &blocks);
+  ASSERT_GT(e.active, 8);
+  EXPECT_GT(e.max_penetration, 3e-4);
+  EXPECT_LT(e.max_penetration, 6e-4);
+  const double h = 1e-9;
+  double worst = 0.0;
+  for (int i = 0; i < x.rows(); ++i)
+    for (int c = 0; c < 3; ++c) {
+      mesh::NodeMatrix xp = x, xm = x;
+      xp(i, c) += h;
+      xm(i, c) -= h;
+      const double fd = (contact.Evaluate(xp, nullptr, nullptr).energy -
+                         contact.Evaluate(xm, nullptr, nullptr).energy) / (2 * h);
+      worst = std::max(worst, std::abs(fd - g(i, c)));
+    }
+  EXPECT_LT(worst, 1e-5 * g.norm());
+}
+
+TEST(SurfaceContact, RigidObjectPushesSurfaceVertices) {
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  ContactOptions options;
+  options.self_contact = false;
+  SurfaceContact contact(mesh, mesh.surface_triangles(), options);
+  const RigidMesh cube = Cube();
+  Obstacle o;
+  o.mesh = &cube;
+  // The cube's bottom face 0.5 mm into the upper block's top (z = 9 mm).
+  o.pose.translation() = Eigen::Vector3d(0.002, 0.002, 0.0085);
+  contact.SetObstacles({o});
+  mesh::NodeMatrix x = mesh.rest_positions();
+  contact.UpdateCandidates(x);
+  mesh::NodeMatrix g = mesh::NodeMatrix::Zero(x.rows(), 3);
+  const ContactEvaluation e = contact.Evaluate(x, &g, nullptr);
+  ASSERT_GT(e.active, 0);
+  EXPECT_NEAR(e.max_penetration, 5e-4, 1e-9);
+  // The energy falls when the vertices move down (∂E/∂z > 0 on them).
+  EXPECT_GT(g.col(2).sum(), 0.0);
+  EXPECT_NEAR(g.col(0).sum(), 0.0, 1e-9 * g.norm());
+}
+
+TEST(ContactOptions, InvalidOptionsThrow) {
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  ContactOptions bad;
+  bad.stiffness = -1.0;
+  EXPECT_THROW(SurfaceContact(mesh, mesh.surface_triangles(), bad), std::invalid_argument);
+}
+
+}  // namespace
+}  // namespace physeme::contact
