@@ -18,7 +18,7 @@ import numpy as np
 import typer
 from rich.table import Table
 
-from physeme.cli.common import OutputFormat, console, print_json
+from physeme.cli.common import OutputFormat, console, err_console, print_json
 from physeme.errors import PhysemeError
 from physeme.model.bundle import muscle_tet_centroids_mm, read_bundle
 from physeme.model.generate import generate_face
@@ -355,7 +355,7 @@ def run_demo(out: Path, plan: DemoPlan | None = None) -> list[StageResult]:
         BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
-        console=console,
+        console=err_console,
     ) as bars:
         for number, (name, stage) in enumerate(STAGES, start=1):
             title = f"[{number}/{len(STAGES)}] {name}"

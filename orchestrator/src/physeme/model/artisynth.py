@@ -938,11 +938,11 @@ def load_face(directory: Path, radius_mm: float = DEFAULT_RADIUS_MM, seed: int =
     slide -= slide.dot(axis) * axis
     slide /= np.linalg.norm(slide)
     jaw_frame = Jaw(
-        tmj_axis_point=tuple(float(v) for v in 0.5 * (condyle_l + condyle_r)),  # type: ignore[arg-type]
-        tmj_axis_direction=tuple(float(v) for v in axis),  # type: ignore[arg-type]
-        slide_direction=tuple(float(v) for v in slide),  # type: ignore[arg-type]
-        condyle_left=tuple(float(v) for v in condyle_l),  # type: ignore[arg-type]
-        condyle_right=tuple(float(v) for v in condyle_r),  # type: ignore[arg-type]
+        tmj_axis_point=tuple(float(v) for v in 0.5 * (condyle_l + condyle_r)),
+        tmj_axis_direction=tuple(float(v) for v in axis),
+        slide_direction=tuple(float(v) for v in slide),
+        condyle_left=tuple(float(v) for v in condyle_l),
+        condyle_right=tuple(float(v) for v in condyle_r),
     )
 
     # Landmarks on the mid-sagittal skin profile.
@@ -1355,7 +1355,7 @@ def write_spec(face: BadinFace, out: Path, radius_mm: float = DEFAULT_RADIUS_MM)
                 side="left" if m.side == "left" else "right",
                 radius_mm=radius_mm,
                 sigma_max_pa=SIGMA_MAX_PA,
-                fibers=[[tuple(float(v) for v in p) for p in f] for f in m.fibres_mm],  # type: ignore[misc]
+                fibers=[[tuple(float(v) for v in p) for p in f] for f in m.fibres_mm],
             )
             for m in face.muscles
         ],

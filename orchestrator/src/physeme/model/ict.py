@@ -372,7 +372,7 @@ def coarsen(
             push_edges(v)
 
     def face_normal(p: FloatArray) -> FloatArray:
-        nrm = np.cross(p[1] - p[0], p[2] - p[0])
+        nrm: FloatArray = np.cross(p[1] - p[0], p[2] - p[0])
         return nrm / (np.linalg.norm(nrm) + 1e-300)
 
     def can_collapse(u: int, v: int) -> bool:
@@ -720,7 +720,7 @@ def _jaw(face_mm: FloatArray, hinge: tuple[FloatArray, FloatArray, float] | None
         direction = (1.0, 0.0, 0.0)
     return Jaw(
         tmj_axis_point=(0.0, y, z),
-        tmj_axis_direction=direction,  # type: ignore[arg-type]
+        tmj_axis_direction=direction,
         slide_direction=(0.0, -0.2, 0.98),
         condyle_left=(half, y, z),
         condyle_right=(-half, y, z),
@@ -1022,7 +1022,7 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         materials=dict(options.materials),
         default_material="fat",
         muscles=muscle_set,
-        landmarks=landmarks,  # type: ignore[arg-type]
+        landmarks=landmarks,
         jaw=_jaw(ict, hinge),
         markers=marker_list,
     )
