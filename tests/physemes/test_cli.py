@@ -114,8 +114,14 @@ def test_a_failed_rebuild_exits_1_and_keeps_the_current_set(
 
 def test_user_errors(source: Path, tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path / 'store.db'}"
-    code, _, _ = _run("physemes", "rebuild", "--store-url", url)
-    assert code == 2  # neither --source nor --labels
+    # Neither --source nor --labels: the store's completed jobs, of which there are none.
+    _, _, error = _run("physemes", "rebuild", "--store-url", url)
+    assert error is not None and "no completed jobs" in str(error)
+    code, _, _ = _run(
+        "physemes", "rebuild", "--source", str(source), "--labels", str(source),
+        "--store-url", url,
+    )  # fmt: skip
+    assert code == 2  # both
     empty = tmp_path / "empty"
     empty.mkdir()
     _, _, error = _run(
