@@ -236,8 +236,9 @@ class Capture:
     frames: int
 
 
-#: Frames of the synthetic take: 2 shards × 20 (enough for a kill mid-shard).
-TAKE_FRAMES = 40
+#: Frames of the synthetic take: 2 shards × 80, so a worker killed mid-shard is still
+#: solving when the signal lands (the tiny model solves ~100 frames/s on a quiet machine).
+TAKE_FRAMES = 160
 
 
 @pytest.fixture(scope="session")

@@ -202,30 +202,41 @@ def test_worker_killed_mid_shard_resumes_after_its_last_committed_frame(
     local2: LocalExecutor,
 ) -> None:
     reference = reference_results(sessions, tiny_model, tiny_capture, local2)
-    job_id = submit_job(sessions, tiny_model, tiny_capture, "killed-worker")
-    runner = JobRunner(sessions, local2, FAST)
-    background = Background(runner, job_id)
-    wait_for(lambda: frame_count(sessions, job_id) >= 8, 60, "8 committed frames")
-    before = results(sessions, job_id)
-    victims = [w.pid for w in local2._all if w.pid is not None]
-    assert victims
-    os.kill(victims[0], signal.SIGKILL)
-    assert background.join(120) is JobState.COMPLETED
+    # A worker killed after it has solved its last frame (its replies still in the
+    # pipe) ends its attempt normally; try again until the kill lands mid-solve.
+    for attempt in range(4):
+        job_id = submit_job(
+            sessions, tiny_model, tiny_capture, f"killed-worker-{attempt}"
+        )
+        background = Background(JobRunner(sessions, local2, FAST), job_id)
+        wait_for(lambda j=job_id: frame_count(sessions, j) >= 4, 60, "4 committed frames")
+        before = results(sessions, job_id)
+        busy = [
+            w.pid for w in local2._all if w not in local2._idle and w.pid is not None
+        ]
+        assert busy
+        os.kill(busy[0], signal.SIGKILL)
+        assert background.join(120) is JobState.COMPLETED
 
-    res = results(sessions, job_id)
-    assert_complete_and_right(res)
-    assert_same_as_reference(res, reference)
-    # Frames committed before the kill were not solved again (not re-written).
-    kept = dict(zip(before["frame"], before["committed_at"], strict=True))
-    for frame, stamp in zip(res["frame"], res["committed_at"], strict=True):
-        if frame in kept:
-            assert stamp == kept[frame], f"frame {frame} was committed twice"
-    with sessions() as session:
-        shards = list_shards(session, job_id)
-        assert all(s.state is ShardState.COMPLETED for s in shards)
-        retried = [s for s in shards if s.attempts == 2]
-        assert len(retried) == 1, [(s.attempts, s.error) for s in shards]
-        assert "worker died" in (retried[0].error or "")
+        # Whether or not the kill interrupted a solve: every frame once, and right.
+        res = results(sessions, job_id)
+        assert_complete_and_right(res)
+        assert_same_as_reference(res, reference)
+        # Frames committed before the kill were not solved again (not re-written).
+        kept = dict(zip(before["frame"], before["committed_at"], strict=True))
+        for frame, stamp in zip(res["frame"], res["committed_at"], strict=True):
+            if frame in kept:
+                assert stamp == kept[frame], f"frame {frame} was committed twice"
+        with sessions() as session:
+            shards = list_shards(session, job_id)
+            assert all(s.state is ShardState.COMPLETED for s in shards)
+            retried = [s for s in shards if s.attempts == 2]
+            assert len(retried) <= 1, [(s.attempts, s.error) for s in shards]
+        if retried:
+            assert "worker died" in (retried[0].error or "")
+            break
+    else:
+        raise AssertionError("no kill landed while a worker was solving in 4 tries")
 
 
 def test_cancel_stops_within_seconds_and_writes_nothing_after(
