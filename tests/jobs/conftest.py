@@ -260,6 +260,39 @@ def tiny_capture(
 JOB_OPTIONS = {"shard_count": 2, "burn_in_frames": 3, "max_lm_iterations": 50}
 
 
+def register_tiny(
+    session: Session, model: TinyModel, capture: Capture
+) -> tuple[Any, Any]:
+    """Registers the tiny model and its one-take capture (idempotently): (model, capture) rows."""
+    stored_model, _ = register_model(
+        session,
+        name="tiny",
+        content_hash=model.sha256,
+        path=str(model.path),
+        node_count=model.nodes,
+        element_count=model.tets,
+        muscle_count=model.muscles,
+        marker_count=len(model.marker_names),
+    )
+    stored_capture, _ = register_capture(
+        session,
+        name="synthetic",
+        content_hash=capture.sha256,
+        path=str(capture.path.parent),
+        takes=[
+            TakeSpec(
+                name="take-1",
+                content_hash=capture.sha256,
+                path=str(capture.path),
+                frame_count=capture.frames,
+                rate_hz=120.0,
+                marker_count=len(model.marker_names),
+            )
+        ],
+    )
+    return stored_model, stored_capture
+
+
 def submit_job(
     sessions: sessionmaker[Session],
     model: TinyModel,
@@ -269,32 +302,7 @@ def submit_job(
 ) -> int:
     """Registers the model and the take (idempotently) and submits a pending job."""
     with sessions.begin() as session:
-        stored_model, _ = register_model(
-            session,
-            name="tiny",
-            content_hash=model.sha256,
-            path=str(model.path),
-            node_count=model.nodes,
-            element_count=model.tets,
-            muscle_count=model.muscles,
-            marker_count=len(model.marker_names),
-        )
-        stored_capture, _ = register_capture(
-            session,
-            name="synthetic",
-            content_hash=capture.sha256,
-            path=str(capture.path.parent),
-            takes=[
-                TakeSpec(
-                    name="take-1",
-                    content_hash=capture.sha256,
-                    path=str(capture.path),
-                    frame_count=capture.frames,
-                    rate_hz=120.0,
-                    marker_count=len(model.marker_names),
-                )
-            ],
-        )
+        stored_model, stored_capture = register_tiny(session, model, capture)
         job, _ = create_job(
             session,
             idempotency_key=key,

@@ -119,42 +119,14 @@ class Served:
 
 def _register(store_url: str, model: Any, take: Any) -> tuple[int, int]:
     from physeme.store import (
-        TakeSpec,
         make_engine,
         make_session_factory,
-        register_capture,
-        register_model,
     )
 
     engine = make_engine(store_url)
     try:
         with make_session_factory(engine).begin() as session:
-            stored_model, _ = register_model(
-                session,
-                name="tiny",
-                content_hash=model.sha256,
-                path=str(model.path),
-                node_count=model.nodes,
-                element_count=model.tets,
-                muscle_count=model.muscles,
-                marker_count=len(model.marker_names),
-            )
-            capture, _ = register_capture(
-                session,
-                name="synthetic",
-                content_hash=take.sha256,
-                path=str(take.path.parent),
-                takes=[
-                    TakeSpec(
-                        name="take-1",
-                        content_hash=take.sha256,
-                        path=str(take.path),
-                        frame_count=take.frames,
-                        rate_hz=120.0,
-                        marker_count=len(model.marker_names),
-                    )
-                ],
-            )
+            stored_model, capture = jobs_helpers.register_tiny(session, model, take)
             _current_physeme_set(session)
             return stored_model.id, capture.id
     finally:
