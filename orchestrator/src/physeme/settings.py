@@ -5,6 +5,7 @@ Each settings class has its own environment prefix, e.g. ``PHYSEME_WORKER_BINARY
 
 from __future__ import annotations
 
+import os
 import shutil
 from pathlib import Path
 
@@ -48,8 +49,9 @@ class WorkerSettings(BaseSettings):
 def find_executable(name: str, override: Path | None = None, env_var: str | None = None) -> Path:
     """Finds one of the project's C++ executables (physeme-worker, physeme-model, ...).
 
-    Looks at ``override`` if given, else at this checkout's build tree
-    (``build/workers/NAME``), then on ``$PATH``.
+    Looks at ``override`` if given, else in ``$PHYSEME_BUILD_DIR`` when set (a
+    second build tree, e.g. one configured with other options), then at this
+    checkout's build tree (``build/workers/NAME``), then on ``$PATH``.
 
     Raises:
         PhysemeError: not found, naming every place looked at.
@@ -58,6 +60,9 @@ def find_executable(name: str, override: Path | None = None, env_var: str | None
     if override is not None:
         candidates.append(override)
     else:
+        build_dir = os.environ.get("PHYSEME_BUILD_DIR")
+        if build_dir:
+            candidates.append(Path(build_dir) / name)
         candidates.append(REPO_ROOT / "build" / "workers" / name)
         on_path = shutil.which(name)
         if on_path:
