@@ -17,8 +17,10 @@ from physeme.model.fit import fit_shape
 from physeme.model.generate import muscles as template_muscles
 from physeme.model.ict import (
     FACE_VERTICES,
+    ICT_MUSCLES,
     LANDMARK_VERTICES,
     IctError,
+    ict_muscles,
     import_ict,
     marker_name,
     marker_vertex_ids,
@@ -37,11 +39,13 @@ TETS = 15000
 #: `explained` in brackets). Strict: a shape that reaches 0.7 fails here until it is
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
-    "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 38 mm "
-    "through the upper teeth, which no jaw or muscle state reaches [0.19]",
-    "mouthPucker": "the lips do not protrude enough [0.29]",
-    "mouthSmile_L": "the whole lower cheek rises 5-7 mm in the target [0.57]",
-    "mouthStretch_L": "the corner moves back more than the risorius pulls it [0.41]",
+    "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.23]",
+    "mouthPucker": "the lips come forward 2-3 mm of the target's 8-10 [0.44]",
+    "mouthSmile_L": "the lateral cheek rises and moves toward the ear 4-5 mm in the "
+    "target, 1-2 mm in the fit [0.60]",
+    "mouthStretch_L": "the corner moves back 5 of the target's 7 mm, and the risorius "
+    "bulges the lateral cheek out where the target slides toward the ear [0.48]",
 }
 
 
@@ -108,9 +112,12 @@ def test_import_writes_a_valid_model_on_ict_vertices(
 
     model = read_bundle(imported)
     assert 0.5 * TETS < len(model.tets) < 3 * TETS
-    # The template's 39 muscles, each with tets.
-    assert model.muscle_names == [m.name for m in template_muscles()]
-    counts = np.bincount(model.tet_muscle[model.tet_muscle >= 0], minlength=39)
+    # The template's 39 muscles, then the ICT face's own (both sides), each with tets.
+    extra = [f"{name}_{side}" for name in ICT_MUSCLES for side in "lr"]
+    assert model.muscle_names == [m.name for m in template_muscles()] + extra
+    counts = np.bincount(
+        model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
+    )
     assert counts.min() >= 10, dict(zip(model.muscle_names, counts, strict=True))
     # Markers: at ICT vertices, named by their ids, exactly at the neutral vertex.
     marker_ids = marker_vertex_ids(model.marker_names)
@@ -126,6 +133,15 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     stomion_y = neutral[LANDMARK_VERTICES[62], 1] * 1e-3
     assert np.median(model.nodes_m[model.jaw_nodes, 1]) < stomion_y - 0.01
     assert np.median(model.nodes_m[model.fixed_nodes, 1]) > stomion_y + 0.01
+    # The lips' backs rest on the teeth: behind the upper lip the maxilla holds the
+    # flesh, behind the lower lip the mandible (the generated face's rule, a free
+    # back of the lips, leaves only a handful of held nodes there).
+    nodes_mm = model.nodes_m * 1e3
+    for landmark, held in ((51, model.fixed_nodes), (57, model.jaw_nodes)):
+        labrale = neutral[LANDMARK_VERTICES[landmark]]
+        behind = (np.abs(nodes_mm[held, :2] - labrale[:2]) < (12.0, 10.0)).all(axis=1)
+        assert behind.sum() >= 20, (landmark, int(behind.sum()))
+        assert (nodes_mm[held[behind], 2] < labrale[2] - 15.0).all()
     # The jaw hinge of the ICT rig: behind the face, above the chin.
     hinge = np.array(spec.jaw.tmj_axis_point)
     menton = neutral[LANDMARK_VERTICES[8]]
@@ -199,7 +215,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 39
+    assert len(fit["activations"]) == 39 + 2 * len(ICT_MUSCLES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 
@@ -214,3 +230,10 @@ def test_bad_inputs_are_clear_errors(imported: Path, tmp_path: Path) -> None:
         import_ict(tmp_path, tmp_path / "out")
     with pytest.raises(PhysemeError):
         fit_shape(imported, tmp_path / "missing.obj")
+    with pytest.raises(IctError, match="no ICT muscle 'buccinator'"):
+        ict_muscles(lambda x, y, d: (x, y, d), ["buccinator"])
+
+
+def test_a_fit_must_end_at_its_target(imported: Path, ict_dir: Path) -> None:
+    with pytest.raises(PhysemeError, match="end at 1.0"):
+        fit_shape(imported, ict_dir / "jawOpen.obj", stages=(0.5,))

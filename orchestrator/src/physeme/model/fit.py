@@ -5,9 +5,10 @@
 expression shape): the marker targets are that mesh's vertices at the markers' ids.
 The shape is already in the head frame (ICT expression shapes keep the skull still),
 so the model has no rigid markers and the worker takes the targets as they are. One
-``InvertShard`` frame solves muscle activations and the jaw (opening and condyle
-slides) from the rest state; a ``Forward`` at the solution gives the fitted markers
-and skin. Reported:
+``InvertShard`` solves muscle activations and the jaw (opening and condyle slides)
+from the rest state (or through a continuation, ``stages``: fractions of the way to
+the target, each frame warm-started from the one before; only the last is the fit);
+a ``Forward`` at the solution gives the fitted markers and skin. Reported:
 
 * ``rms_mm``: RMS over the markers of |fit − target| (3-D distance);
 * ``displacement_rms_mm``: RMS of |target − neutral| (how far the shape moves them);
@@ -117,9 +118,36 @@ def target_markers_mm(model: ModelBundle, target: Path) -> FloatArray:
     return result
 
 
+#: The continuation of a fit: the solve goes through these fractions of the way from
+#: the neutral markers to the target, each frame warm-started from the one before
+#: (the last one, the target itself, is the fit); a repeated 1.0 restarts
+#: Levenberg–Marquardt where the run before stopped. The default solves the target
+#: straight from the rest state: ``(0.5, 1.0, 1.0)`` changed ``explained`` by under
+#: 0.002 on mouthSmile_L and mouthPucker and by +0.01 on jawOpen and mouthClose, at
+#: 1.2–3.3× the time (mouthClose: 14 min instead of 4 on a loaded machine).
+DEFAULT_STAGES: tuple[float, ...] = (1.0,)
+
+
+def _check_stages(stages: tuple[float, ...]) -> None:
+    if not stages or stages[-1] != 1.0 or not all(0.0 < s <= 1.0 for s in stages):
+        raise PhysemeError(
+            f"the fit's stages must lie in (0, 1] and end at 1.0 (the target), not {stages}"
+        )
+
+
 def _solve(
-    worker: ModelWorker, model: ModelBundle, markers_mm: FloatArray, settings: dict[str, Any]
+    worker: ModelWorker,
+    model: ModelBundle,
+    markers_mm: FloatArray,
+    settings: dict[str, Any],
+    neutral_mm: FloatArray | None = None,
+    stages: tuple[float, ...] = (1.0,),
 ) -> FrameRow:
+    """The inverse solve of ``markers_mm`` through the ``stages`` (fractions of the
+    way from ``neutral_mm``); the row of the last frame."""
+    _check_stages(stages)
+    base = markers_mm if neutral_mm is None else neutral_mm
+    frames = np.stack([base + s * (markers_mm - base) for s in stages])
     task = ShardTask(
         job_id=0,
         shard_id=0,
@@ -128,9 +156,9 @@ def _solve(
         holder="fit-shape",
         model_path=str(model.path),
         first_frame=0,
-        commit_start=0,
-        end=1,
-        markers_m=markers_mm[None] * 1e-3,
+        commit_start=len(stages) - 1,
+        end=len(stages),
+        markers_m=frames * 1e-3,
         settings=settings,
     )
     rows: list[FrameRow] = []
@@ -144,7 +172,7 @@ def _solve(
         raise PhysemeError(
             f"the inverse solve failed: {end.message if end is not None else 'no result'}"
         )
-    return rows[0]
+    return rows[-1]
 
 
 def _forward(
@@ -177,17 +205,21 @@ def fit_shape(
     png: Path | None = None,
     settings: dict[str, Any] | None = None,
     worker_settings: WorkerSettings | None = None,
+    stages: tuple[float, ...] = DEFAULT_STAGES,
 ) -> ShapeFit:
     """Fits the ICT-topology mesh ``target`` with the model ``bundle`` (see the module).
 
     Args:
         png: Where to write the picture (None: no picture).
         settings: InverseSettings fields over :data:`DEFAULT_SETTINGS`.
+        stages: The continuation (:data:`DEFAULT_STAGES`), e.g. ``(0.5, 1.0, 1.0)``;
+            ``(1.0,)`` solves the target straight from the rest state.
 
     Raises:
         PhysemeError: unreadable model or target, not an ICT model, a failed solve.
     """
     started = time.perf_counter()
+    _check_stages(stages)
     model = read_bundle(bundle)
     target_mm = target_markers_mm(model, target)
     neutral_mm = model.marker_positions_m() * 1e3
@@ -195,7 +227,7 @@ def fit_shape(
     worker = ModelWorker(worker_settings)
     try:
         worker.ensure_model(str(model.path))
-        row = _solve(worker, model, target_mm, options)
+        row = _solve(worker, model, target_mm, options, neutral_mm, stages)
         activations = np.asarray(row.activations, dtype=np.float64)
         jaw = np.asarray(row.jaw, dtype=np.float64)
         fit_mm, nodes_mm = _forward(worker, model, activations, jaw)

@@ -18,9 +18,14 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   face has features and thin over the forehead;
 * **mouth opening**: the lips' inner contour (the loop where the ICT mouth socket,
   vertices 11248–13293, joins the face) goes through the shell as a slit; its walls
-  and the inner surface behind the lips are free (``cavity``), and behind the lips
-  the slit opens by ``mouth_opening_mm`` into the mouth. (The socket's own surface
-  is not meshed: the flesh ends at the lips' back, as in the generated face.)
+  and a band of the inner surface along them are free (``cavity``), and behind the
+  lips the slit opens by ``mouth_opening_mm`` into the mouth. (The socket's own
+  surface is not meshed: the flesh ends at the lips' back, as in the generated face.)
+  Unlike the generated face, the lips' backs over the incisors and canines rest on
+  the teeth: held by the maxilla (upper lip) and the mandible (lower lip), all but
+  ``lip_backing_from_slit_mm`` along the slit and the corners beyond
+  ``lip_backing_half_width_mm`` (the inverse has no lip–teeth contact, so the
+  lips are attached where they would lean on the teeth);
 * **jaw interface**: the inner surface of the lower face (below the occlusal level,
   outside the lips and outside a free band between the jaws at the sides, which here
   reaches down over the mandible's body, ``jaw_free_below_mm``) is ``bone_jaw``;
@@ -32,6 +37,8 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   face, fixed by the 68 Multi-PIE landmarks (template positions in
   :data:`TEMPLATE_LANDMARKS`), each template depth interpolated between the bone
   interface and the skin, the peak stress scaled by ``muscle_stress_scale``;
+  after them the ICT face's own muscles (:data:`ICT_MUSCLES`: incisivi, the lateral
+  cheek's SMAS lift and the risorius' lateral slips), placed the same way;
 * **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
   (:func:`marker_vertex_ids` reads the ids back), so a marker target can be read off
   any ICT-topology mesh (:func:`read_obj_vertices`).
@@ -47,7 +54,7 @@ import json
 import math
 import re
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -61,11 +68,22 @@ from physeme.model.generate import (
     CHEEK_BAND,
     MOUTH_HALF_WIDTH,
     OCCLUSAL_Y,
+    SIDES,
+    _fan,
     _inner_regions,
     muscles,
     tissue_depth,
 )
-from physeme.model.spec import REGIONS, AnatomySpec, Jaw, Marker, Material, Vec3, write_spec
+from physeme.model.spec import (
+    REGIONS,
+    AnatomySpec,
+    Jaw,
+    Marker,
+    Material,
+    Muscle,
+    Vec3,
+    write_spec,
+)
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -130,6 +148,49 @@ TEMPLATE_LANDMARKS: FloatArray = _template_landmarks()
 
 class IctError(PhysemeError):
     """An ICT-FaceKit folder or mesh that cannot be imported or read."""
+
+
+#: Muscles the ICT face adds to the template (the generated face keeps its 39): for
+#: the left side, (name, origin (x, y, depth), insertion, radius mm, fan spread mm) in
+#: the template's frame (depth 0 at the bone interface, 1 at the skin).
+ICT_MUSCLES: dict[
+    str, tuple[tuple[float, float, float], tuple[float, float, float], float, float]
+] = {
+    # The superficial fascia of the lateral cheek (SMAS, with the upper platysma
+    # fibres) drawn toward the zygomatic arch: in a smile the whole lower cheek beside
+    # the mouth rises and moves toward the ear.
+    "cheek_lift": ((64.0, 48.0, 0.55), (48.0, -20.0, 0.75), 4.0, 14.0),
+    # The risorius' lateral slips from the parotid fascia: the cheek below the corner
+    # drawn toward the ear (stretch).
+    "cheek_draw": ((68.0, -6.0, 0.5), (40.0, -20.0, 0.7), 3.5, 10.0),
+    # Incisivus labii superioris/inferioris: from the alveolar bone over the lateral
+    # incisors (deep, behind the lip) to the modiolus; they draw the corners medially
+    # and forward along the dental arch (pucker).
+    "incisivus_superior": ((8.0, 10.0, 0.1), (25.0, 1.5, 0.5), 2.5, 3.0),
+    "incisivus_inferior": ((8.0, -12.0, 0.1), (25.0, -1.5, 0.5), 2.5, 3.0),
+}
+
+
+def ict_muscles(place: Callable[[float, float, float], Vec3], names: Sequence[str]) -> list[Muscle]:
+    """The ICT face's muscles beyond the template (:data:`ICT_MUSCLES`, both sides),
+    placed like the template's (``place``: template (x, y, depth) → face, mm)."""
+    out: list[Muscle] = []
+    for name in names:
+        if name not in ICT_MUSCLES:
+            raise IctError(f"no ICT muscle {name!r} (known: {', '.join(ICT_MUSCLES)})")
+        origin, insertion, radius, spread = ICT_MUSCLES[name]
+        for side, sign in SIDES:
+            o = (sign * origin[0], origin[1], origin[2])
+            i = (sign * insertion[0], insertion[1], insertion[2])
+            out.append(
+                Muscle(
+                    name=f"{name}_{side[0]}",
+                    side=side,
+                    radius_mm=radius,
+                    fibers=_fan(o, i, spread, place=place),
+                )
+            )
+    return out
 
 
 # --- reading OBJ ------------------------------------------------------------------
@@ -466,8 +527,12 @@ class IctOptions:
 
     Tuned on the ICT expression shapes (see the project's notes): the template's
     muscles at 4× the generated face's peak stress (at 1× the smile's and the
-    pucker's muscles saturate), and the skin over the mandible's body free down to
-    template y = −28 (it slides over the buccal fat and platysma in the smile)."""
+    pucker's muscles saturate), the skin over the mandible's body free down to
+    template y = −28 (it slides over the buccal fat and platysma in the smile), the
+    lips' backs held by the teeth (without it the lips sink into the mouth when the
+    corners are pulled and bulge back when the orbicularis squeezes them), the
+    tissue nearly incompressible (κ ≈ 40 μ10, Poisson's ratio ≈ 0.47: a squeezed lip
+    bulges out instead of losing volume) and the ICT muscles (:data:`ICT_MUSCLES`)."""
 
     #: Skin spacing at the lips and far from the mouth (it grows linearly between).
     lip_spacing_mm: float = 5.0
@@ -489,15 +554,27 @@ class IctOptions:
     #: The cut rim is free (not bone) where |template x| exceeds this: in front of the
     #: ears the skin slides over the parotid and the masseter.
     free_rim_beyond_mm: float = 1e9
+    #: The lips' backs are held by the teeth within this template half-width of the
+    #: midline (0: the whole back of the lips free, as in the generated face) ...
+    lip_backing_half_width_mm: float = 20.0
+    #: ... except within this distance (template y) of the slit.
+    lip_backing_from_slit_mm: float = 4.0
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
+    #: Further factors on muscle_stress_scale for muscles whose name starts with a key
+    #: (the first matching key counts).
+    muscle_stress_by_prefix: dict[str, float] = field(default_factory=dict)
+    #: The ICT muscles (:data:`ICT_MUSCLES`) added to the template's 39.
+    extra_muscles: tuple[str, ...] = tuple(ICT_MUSCLES)
     #: How far the eye caps sit behind the lid margins, mm.
     eye_cap_depth_mm: float = 4.0
     materials: dict[str, Material] = field(
         default_factory=lambda: {
-            "fat": Material(mu10_pa=2500.0, mu01_pa=1175.0, kappa_pa=25000.0, density_kg_m3=1040.0),
+            "fat": Material(
+                mu10_pa=2500.0, mu01_pa=1175.0, kappa_pa=100000.0, density_kg_m3=1040.0
+            ),
             "muscle": Material(
-                mu10_pa=3000.0, mu01_pa=1175.0, kappa_pa=30000.0, density_kg_m3=1040.0
+                mu10_pa=3000.0, mu01_pa=1175.0, kappa_pa=120000.0, density_kg_m3=1040.0
             ),
         }
     )
@@ -906,6 +983,16 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
     x_c, y_c = centroid_xy[:, 0], centroid_xy[:, 1]
     sliding = (np.abs(x_c) > 30.0) & (y_c > options.jaw_free_below_mm) & (y_c < CHEEK_BAND[1])
     inner_regions[sliding] = REGIONS.index("cavity")
+    # The lips rest on the dental arches: their backs over the incisors and canines are
+    # held (the upper lip by the maxilla, the lower by the mandible), all but a band
+    # along the slit, where the lips part and roll, and the corners (modioli).
+    backed = (
+        (np.abs(x_c) < options.lip_backing_half_width_mm)
+        & (np.abs(y_c) > options.lip_backing_from_slit_mm)
+        & ((x_c / 34.0) ** 2 + ((y_c + 1.0) / 20.0) ** 2 < 1.0)
+    )
+    inner_regions[backed & (y_c > 0.0)] = REGIONS.index("bone_fixed")
+    inner_regions[backed & (y_c < 0.0)] = REGIONS.index("bone_jaw")
     wall_faces: list[tuple[int, int, int]] = []
     wall_regions: list[int] = []
     for k in (rim, mouth):
@@ -975,9 +1062,15 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
                 return (float(p[0]), float(p[1]), float(p[2]))
         raise IctError(f"template point ({x:.1f}, {y:.1f}) falls off the imported face")
 
+    def stress_scale(name: str) -> float:
+        extra = [
+            v for prefix, v in options.muscle_stress_by_prefix.items() if name.startswith(prefix)
+        ]
+        return options.muscle_stress_scale * (extra[0] if extra else 1.0)
+
     muscle_set = [
-        m.model_copy(update={"sigma_max_pa": m.sigma_max_pa * options.muscle_stress_scale})
-        for m in muscles(place)
+        m.model_copy(update={"sigma_max_pa": m.sigma_max_pa * stress_scale(m.name)})
+        for m in [*muscles(place), *ict_muscles(place, options.extra_muscles)]
     ]
     fibre_points = np.array([p for m in muscle_set for f in m.fibers for p in f])
     winding = _winding_numbers(vertices, all_faces, fibre_points)
