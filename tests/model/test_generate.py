@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from collections import Counter
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from physeme.model.generate import (
+    CORNER_RADII_MM,
     MOUTH_HALF_WIDTH,
     X_HALF_WIDTH,
     Y_BOTTOM,
@@ -149,3 +151,41 @@ def test_generation_is_deterministic_and_resolution_dependent(tmp_path: Path) ->
             tmp_path / "b" / name
         ).read_bytes()
     assert surface_spacing_for(100_000) < surface_spacing_for(10_000)
+
+
+@pytest.mark.parametrize("spacing", [9.0, 6.1, 3.7])
+def test_every_spacing_meshes_the_same_face(spacing: float) -> None:
+    """Any spacing (not only divisors of the half-mouth) gives the same outline:
+    the rectangle [−68, 68] × [−54, 110] with its corners rounded, the mouth
+    corners at x = ±25 on the row y = 0, and the same skin and bone heights."""
+    surface = build_surface(spacing)
+    v = surface.vertices
+    x, y = v[:, 0], v[:, 1]
+    assert np.abs(x).max() == pytest.approx(X_HALF_WIDTH)
+    assert y.min() == pytest.approx(Y_BOTTOM) and y.max() == pytest.approx(Y_TOP)
+    # Nothing in the corner squares lies outside the quarter circles.
+    for radius, cy in (
+        (CORNER_RADII_MM["bottom"], Y_BOTTOM + CORNER_RADII_MM["bottom"]),
+        (CORNER_RADII_MM["top"], Y_TOP - CORNER_RADII_MM["top"]),
+    ):
+        centre_x = X_HALF_WIDTH - radius
+        corner = (np.abs(x) > centre_x) & (np.sign(y - cy) == np.sign(cy - 28))
+        r = np.hypot(np.abs(x[corner]) - centre_x, y[corner] - cy)
+        assert r.max() <= radius + 1e-9 and r.max() > radius - 1e-6
+    for corner_x in (-MOUTH_HALF_WIDTH, MOUTH_HALF_WIDTH):
+        assert np.any(np.hypot(x - corner_x, y) < 1e-9)
+    half = len(v) // 2
+    np.testing.assert_allclose(v[:half, 2], skin_height(x[:half], y[:half]))
+    np.testing.assert_allclose(v[half:, 2], bone_height(x[half:], y[half:]))
+    # Mirror-symmetric about x = 0.
+    mirrored = {tuple(np.round(p * [-1, 1, 1], 6)) for p in v}
+    assert mirrored == {tuple(np.round(p, 6)) for p in v}
+
+
+def test_spacing_follows_the_target_continuously() -> None:
+    targets = [5_000, 10_000, 20_000, 30_000, 60_000, 100_000, 300_000]
+    spacings = [surface_spacing_for(t) for t in targets]
+    assert all(a > b for a, b in itertools.pairwise(spacings))
+    assert len(build_surface(6.0).vertices) < len(build_surface(5.6).vertices)
+    with pytest.raises(ValueError):
+        build_surface(0.0)

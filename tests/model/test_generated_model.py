@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from physeme.model.bench_build import measure_builds
 from physeme.model.bundle import BundleError, read_bundle
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker import WorkerProcess
@@ -79,6 +80,41 @@ def test_model_info_reports_counts_and_renders(
         assert key in info, key
     assert info["muscles"] == 39 and info["nonpositive_tets"] == 0
     assert png.stat().st_size > 50_000
+
+
+def _info(bundle_dir: Path) -> dict:
+    result = subprocess.run(
+        [str(PHYSEME), "model", "info", str(bundle_dir), "--output", "json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    return json.loads(result.stdout)
+
+
+def test_resolution_knob_holds_from_10k_tets(face: tuple[Path, Path], tmp_path: Path) -> None:
+    # The fixture asked for 30k; 10k was out of reach before (the face's floor
+    # was ~26k tets): both must land within 15% of the target. The 10k build
+    # goes through the benchmark's own measurement.
+    (row,) = measure_builds([10_000], tmp_path, seed=1)
+    assert 0.85 <= row["ratio"] <= 1.15, row
+    assert row["tets"] == len(read_bundle(tmp_path / "10000" / "bundle").tets)
+    assert row["build_s"] > 0 and 10 < row["peak_mb"] < 2000, row
+    assert 0 <= row["fraction_above_bound"] < 0.02 and row["min_dihedral_deg"] > 2.0, row
+    fine = read_bundle(face[1])
+    assert 25_500 <= len(fine.tets) <= 34_500, len(fine.tets)
+    assert read_bundle(tmp_path / "10000" / "bundle").muscle_names == fine.muscle_names
+
+
+def test_quality_bound_holds_but_for_a_few_tets(face: tuple[Path, Path]) -> None:
+    info = _info(face[1])
+    assert info["quality_bound"] == 1.5
+    # Before the facet merging and the rounded rim corners: 6% of the tets above
+    # the bound and a 2.8° minimum dihedral angle.
+    assert info["tets_above_quality_bound"] < 0.005 * info["tets"], info
+    assert info["min_dihedral_deg"] > 5.0, info
+    assert info["nonpositive_tets"] == 0
 
 
 def test_worker_loads_the_generated_model(face: tuple[Path, Path]) -> None:

@@ -34,7 +34,7 @@ from physeme.worker import WorkerProcess
 PHYSEME = Path(sys.executable).parent / "physeme"
 #: The expression shapes the issue names; each must be explained to at least 0.7.
 SHAPES = ("jawOpen", "mouthClose", "mouthPucker", "mouthSmile_L", "mouthStretch_L")
-TETS = 15000
+TETS = 27000  # the size the fit table was measured at
 #: Shapes this model does not yet explain to 0.7 (measured with this module's model,
 #: `explained` in brackets). Strict: a shape that reaches 0.7 fails here until it is
 #: taken off the list.

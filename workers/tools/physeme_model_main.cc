@@ -1,7 +1,8 @@
 // physeme-model: builds a model bundle from an anatomy spec, and describes one.
 //
 //   physeme-model build SPEC_DIR OUT_DIR [--tets N] [--quality Q] [--seed S]
-//                       [--max-marker-distance MM] [--force] [--output json]
+//                       [--max-marker-distance MM] [--facet-angle DEG] [--force]
+//                       [--output json]
 //   physeme-model info BUNDLE [--output json]
 //
 // The spec format is documented in workers/include/physeme/model/anatomy_spec.h,
@@ -46,7 +47,10 @@ constexpr int kExitInvalid = 1, kExitUsage = 2, kExitInternal = 3;
 
 void PrintUsage(std::ostream& out) {
   out << "usage: physeme-model build SPEC_DIR OUT_DIR [--tets N] [--quality Q] [--seed S]\n"
-         "                           [--max-marker-distance MM] [--force] [--output json]\n"
+         "                           [--max-marker-distance MM] [--facet-angle DEG] [--force]\n"
+         "                           [--output json]\n"
+         "         --facet-angle: surface triangles of one region meeting above this dihedral\n"
+         "                        angle form one TetGen facet (default 165; 179.9 = TetGen's)\n"
          "       physeme-model info BUNDLE [--output json]\n"
          "       physeme-model --version\n";
 }
@@ -180,6 +184,8 @@ int main(int argc, char** argv) {
         options.seed = ParseUnsigned(arg, value());
       } else if (command == "build" && arg == "--max-marker-distance") {
         options.max_marker_distance_mm = ParseNumber(arg, value());
+      } else if (command == "build" && arg == "--facet-angle") {
+        options.facet_merge_angle_deg = ParseNumber(arg, value());
       } else if (command == "build" && arg == "--force") {
         force = true;
       } else if (!arg.empty() && arg[0] == '-') {

@@ -1,12 +1,17 @@
 #include "physeme/model/builder.h"
 
+#include <sys/wait.h>
 #include <tetgen.h>
+#include <unistd.h>
 #include <oneapi/tbb/parallel_for.h>
 
 #include <algorithm>
 #include <array>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
+#include <csignal>
+#include <cstring>
 #include <iomanip>
 #include <map>
 #include <random>
@@ -24,17 +29,47 @@ namespace {
 [[noreturn]] void Fail(const std::string& message) { throw std::invalid_argument(message); }
 
 constexpr double kMetresPerMm = 1e-3;
+// First TetGen volume bound = kFirstVolumeFactor · enclosed volume / target:
+// quality refinement leaves the mean tet this many times smaller than the bound.
+constexpr double kFirstVolumeFactor = 4.0;
 
 // The raw TetGen result, millimetres.
 struct TetGenMesh {
   std::vector<Eigen::Vector3d> nodes;
   std::vector<std::array<int, 4>> tets;            // positively oriented
   std::map<std::array<int, 3>, Region> face_region;  // sorted boundary face → region
+  std::vector<int> input_node;  // input surface vertex → node (-1: not in the mesh)
 };
 
-std::string TetGenSwitches(double quality, double max_volume) {
+// Empty when every input surface vertex is a node on boundary faces of every
+// region its input triangles have; else what is missing. TetGen keeps input
+// vertices, but on merged facets that are not planar its flips can leave one
+// off a region's surface (seen on the ICT lips), which would misplace the
+// markers and node sets there.
+std::string MissingInputVertex(const TriangleSurface& surface, const TetGenMesh& mesh) {
+  const int nv = static_cast<int>(surface.vertices.rows());
+  std::vector<unsigned> wanted(nv, 0), found(mesh.nodes.size(), 0);
+  for (Eigen::Index f = 0; f < surface.triangles.rows(); ++f)
+    for (int c = 0; c < 3; ++c)
+      wanted[surface.triangles(f, c)] |= 1u << static_cast<int>(surface.regions[f]);
+  for (const auto& [key, region] : mesh.face_region)
+    for (int n : key) found[n] |= 1u << static_cast<int>(region);
+  for (int v = 0; v < nv; ++v) {
+    const int n = mesh.input_node[v];
+    const unsigned missing = n < 0 ? wanted[v] : wanted[v] & ~found[n];
+    if (missing == 0) continue;
+    for (int r = 0; r < kNumRegions; ++r)
+      if (missing & (1u << r))
+        return "surface vertex " + std::to_string(v + 1) + " is not on the meshed " +
+               RegionName(static_cast<Region>(r)) + " surface";
+  }
+  return "";
+}
+
+std::string TetGenSwitches(double facet_merge_angle_deg, double quality, double max_volume) {
   std::ostringstream s;
-  s << std::setprecision(8) << "pzq" << quality << "a" << max_volume << "Q";
+  s << std::setprecision(8) << "p" << facet_merge_angle_deg << "zq" << quality << "a" << max_volume
+    << "Q";
   return s.str();
 }
 
@@ -116,7 +151,170 @@ TetGenMesh RunTetGen(const TriangleSurface& surface, const std::vector<int>& ord
     std::sort(key.begin(), key.end());
     mesh.face_region[key] = static_cast<Region>(marker - 1);
   }
+  mesh.input_node.resize(nv);
+  for (int v = 0; v < nv; ++v) mesh.input_node[v] = renumber[position[v]];
   return mesh;
+}
+
+// --- TetGen in a child process ---------------------------------------------------
+//
+// TetGen 1.5 stops the whole process with a failed assert() on some inputs it
+// cannot handle (seen in insertpoint/fillcavity when merged facets are not
+// quite planar). So each run happens in a forked child that sends the mesh back
+// through a pipe; a child that dies of a signal is reported as a failed run
+// instead of taking the builder down. The child only computes and writes.
+
+enum class ChildStatus { kOk, kCrashed };
+
+void WriteAll(int fd, const void* data, size_t size) {
+  const char* p = static_cast<const char*>(data);
+  while (size > 0) {
+    const ssize_t n = ::write(fd, p, size);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) ::_exit(4);
+    p += n;
+    size -= static_cast<size_t>(n);
+  }
+}
+
+template <typename T>
+void WriteVector(int fd, const std::vector<T>& v) {
+  const uint64_t n = v.size();
+  WriteAll(fd, &n, sizeof n);
+  if (n) WriteAll(fd, v.data(), n * sizeof(T));
+}
+
+struct Reader {
+  const std::string& bytes;
+  size_t at = 0;
+  template <typename T>
+  std::vector<T> Vector() {
+    uint64_t n = 0;
+    Take(&n, sizeof n);
+    std::vector<T> v(n);
+    if (n) Take(v.data(), n * sizeof(T));
+    return v;
+  }
+  void Take(void* out, size_t size) {
+    if (at + size > bytes.size()) throw std::runtime_error("TetGen child: truncated result");
+    std::memcpy(out, bytes.data() + at, size);
+    at += size;
+  }
+};
+
+// Runs TetGen in a child; fills *mesh and returns kOk, or returns kCrashed
+// (with *crash saying why) when the child died of a signal (TetGen's assert)
+// or the mesh lost an input surface vertex (MissingInputVertex). Errors TetGen
+// reports itself (bad surface, out of memory) are rethrown with their message.
+ChildStatus RunTetGenIsolated(const TriangleSurface& surface, const std::vector<int>& order,
+                              const std::string& switches, TetGenMesh* mesh, std::string* crash) {
+  int fds[2];
+  if (::pipe(fds) != 0) throw std::runtime_error(std::string("pipe: ") + std::strerror(errno));
+  const pid_t pid = ::fork();
+  if (pid < 0) throw std::runtime_error(std::string("fork: ") + std::strerror(errno));
+  if (pid == 0) {
+    ::close(fds[0]);
+    // kind 0: mesh follows; 1: std::invalid_argument; 2: other error; then the message.
+    auto send_error = [&](char kind, const std::string& message) {
+      WriteAll(fds[1], &kind, 1);
+      WriteVector(fds[1], std::vector<char>(message.begin(), message.end()));
+    };
+    try {
+      const TetGenMesh m = RunTetGen(surface, order, switches);
+      const char kind = 0;
+      WriteAll(fds[1], &kind, 1);
+      std::vector<double> nodes;
+      nodes.reserve(3 * m.nodes.size());
+      for (const Eigen::Vector3d& p : m.nodes) nodes.insert(nodes.end(), {p.x(), p.y(), p.z()});
+      WriteVector(fds[1], nodes);
+      WriteVector(fds[1], m.tets);
+      std::vector<std::array<int, 4>> faces;
+      faces.reserve(m.face_region.size());
+      for (const auto& [key, region] : m.face_region)
+        faces.push_back({key[0], key[1], key[2], static_cast<int>(region)});
+      WriteVector(fds[1], faces);
+      WriteVector(fds[1], m.input_node);
+    } catch (const std::invalid_argument& e) {
+      send_error(1, e.what());
+    } catch (const std::exception& e) {
+      send_error(2, e.what());
+    }
+    ::close(fds[1]);
+    ::_exit(0);
+  }
+  ::close(fds[1]);
+  std::string bytes;
+  char buffer[1 << 16];
+  while (true) {
+    const ssize_t n = ::read(fds[0], buffer, sizeof buffer);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) break;
+    bytes.append(buffer, static_cast<size_t>(n));
+  }
+  ::close(fds[0]);
+  int status = 0;
+  while (::waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+  }
+  if (WIFSIGNALED(status) && WTERMSIG(status) == SIGKILL)  // the kernel's OOM killer, or a user
+    throw std::runtime_error("TetGen (" + switches + ") was killed (out of memory? try fewer --tets)");
+  if (WIFSIGNALED(status) || !WIFEXITED(status) || WEXITSTATUS(status) != 0 || bytes.empty()) {
+    std::ostringstream why;
+    if (WIFSIGNALED(status))
+      why << "TetGen (" << switches << ") stopped with signal " << WTERMSIG(status) << " ("
+          << ::strsignal(WTERMSIG(status)) << ")";
+    else
+      why << "TetGen (" << switches << ") child exited with status " << WEXITSTATUS(status);
+    *crash = why.str();
+    return ChildStatus::kCrashed;
+  }
+  Reader reader{bytes};
+  char kind = 0;
+  reader.Take(&kind, 1);
+  if (kind != 0) {
+    const std::vector<char> text = reader.Vector<char>();
+    const std::string message(text.begin(), text.end());
+    if (kind == 1) throw std::invalid_argument(message);
+    throw std::runtime_error(message);
+  }
+  const std::vector<double> nodes = reader.Vector<double>();
+  mesh->nodes.resize(nodes.size() / 3);
+  for (size_t i = 0; i < mesh->nodes.size(); ++i)
+    mesh->nodes[i] = Eigen::Vector3d(nodes[3 * i], nodes[3 * i + 1], nodes[3 * i + 2]);
+  mesh->tets = reader.Vector<std::array<int, 4>>();
+  mesh->face_region.clear();
+  for (const auto& f : reader.Vector<std::array<int, 4>>())
+    mesh->face_region[{f[0], f[1], f[2]}] = static_cast<Region>(f[3]);
+  mesh->input_node = reader.Vector<int>();
+  if (mesh->input_node.size() != static_cast<size_t>(surface.vertices.rows()))
+    throw std::runtime_error("TetGen child: truncated result");
+  const std::string missing = MissingInputVertex(surface, *mesh);
+  if (!missing.empty()) {
+    *crash = "TetGen (" + switches + ") lost a surface vertex: " + missing;
+    return ChildStatus::kCrashed;
+  }
+  return ChildStatus::kOk;
+}
+
+// One TetGen run at (quality, max_volume): tries the facet merge angle of the
+// options first and, where TetGen crashes, the next larger of
+// kFallbackMergeAngles (up to TetGen's own default, which merges only
+// coplanar facets). Returns the switches used.
+constexpr double kFallbackMergeAngles[] = {170, 175, 178, 179.9};
+
+std::string RunTetGenWithFallback(const TriangleSurface& surface, const std::vector<int>& order,
+                                  const BuildOptions& options, double max_volume, TetGenMesh* mesh,
+                                  std::vector<std::string>* crashes) {
+  std::vector<double> angles = {options.facet_merge_angle_deg};
+  for (double a : kFallbackMergeAngles)
+    if (a > angles.back()) angles.push_back(a);
+  std::string crash;
+  for (double angle : angles) {
+    const std::string switches = TetGenSwitches(angle, options.quality, max_volume);
+    if (RunTetGenIsolated(surface, order, switches, mesh, &crash) == ChildStatus::kOk)
+      return switches;
+    crashes->push_back(crash);
+  }
+  throw std::runtime_error(crash + "; no facet merge angle up to 179.9 worked");
 }
 
 struct Segment {
@@ -225,6 +423,8 @@ bool BuildOptions::IsValid(std::string* why) const {
   if (!(quality >= 1.1) || !std::isfinite(quality))
     return fail("quality (radius-edge ratio bound) must be ≥ 1.1");
   if (!(max_marker_distance_mm > 0)) return fail("max_marker_distance_mm must be > 0");
+  if (!(facet_merge_angle_deg >= 90 && facet_merge_angle_deg <= 180))
+    return fail("facet_merge_angle_deg must be in [90, 180]");
   return true;
 }
 
@@ -237,34 +437,46 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
   BuildSummary& info = summary ? *summary : local;
   info = BuildSummary{};
 
-  // --- TetGen, up to three runs to hit "about N tets" -------------------------
-  // Quality refinement makes tets ~4× smaller than the volume bound on
-  // average, and thin regions set a floor the bound cannot go below, so the
-  // count is not ∝ 1/bound: after a first guess, fit N = C·bound^(−p) through
-  // the runs made (p = 1 until two runs exist) and aim again; stop within ±15%.
+  // --- TetGen, a few runs to hit "about N tets" ---------------------------------
+  // Quality refinement makes tets several times smaller than the volume bound
+  // on average, and thin regions and small features set a floor the bound
+  // cannot go below, so the count is not ∝ 1/bound: after a first guess, fit
+  // N = C·bound^(−p) through the last two runs (p = 1 until two exist), aim
+  // again, and keep the run closest to the target; stop within ±kTolerance.
+  constexpr int kMaxRuns = 4;
+  constexpr double kTolerance = 0.08;
   const double volume = SignedVolume(spec.surface);
   const std::vector<int> order = InputOrder(static_cast<int>(spec.surface.vertices.rows()), options.seed);
-  double max_volume = 4.0 * volume / options.target_tets;
-  std::string switches = TetGenSwitches(options.quality, max_volume);
-  TetGenMesh tg = RunTetGen(spec.surface, order, switches);
+  double max_volume = kFirstVolumeFactor * volume / options.target_tets;
+  std::vector<std::string> crashes;
+  TetGenMesh tg;
+  std::string switches = RunTetGenWithFallback(spec.surface, order, options, max_volume, &tg, &crashes);
+  double used_volume = max_volume;
   info.tetgen_runs = 1;
-  double previous_volume = 0.0;
-  double previous_count = 0.0;
-  for (int run = 2; run <= 3; ++run) {
-    const double count = static_cast<double>(tg.tets.size());
-    const double ratio = count / options.target_tets;
-    if (ratio >= 0.85 && ratio <= 1.15) break;
+  auto miss = [&](double count) { return std::abs(std::log(count / options.target_tets)); };
+  double previous_volume = 0.0, previous_count = 0.0;
+  double count = static_cast<double>(tg.tets.size());
+  for (int run = 2; run <= kMaxRuns && miss(count) > std::log1p(kTolerance); ++run) {
     double exponent = 1.0;
     if (previous_count > 0.0 && previous_count != count && previous_volume != max_volume)
       exponent = std::clamp(std::log(previous_count / count) / std::log(max_volume / previous_volume),
                             0.2, 1.5);
     previous_volume = max_volume;
     previous_count = count;
-    max_volume *= std::pow(ratio, 1.0 / exponent);
-    switches = TetGenSwitches(options.quality, max_volume);
-    tg = RunTetGen(spec.surface, order, switches);
+    max_volume *= std::pow(count / options.target_tets, 1.0 / exponent);
+    TetGenMesh next;
+    const std::string next_switches =
+        RunTetGenWithFallback(spec.surface, order, options, max_volume, &next, &crashes);
     info.tetgen_runs = run;
+    const double next_count = static_cast<double>(next.tets.size());
+    if (miss(next_count) < miss(static_cast<double>(tg.tets.size()))) {
+      tg = std::move(next);
+      switches = next_switches;
+      used_volume = max_volume;
+    }
+    count = next_count;
   }
+  max_volume = used_volume;
   const int num_nodes = static_cast<int>(tg.nodes.size());
   const int num_tets = static_cast<int>(tg.tets.size());
 
@@ -455,6 +667,14 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
       note << ": the surface's triangles are smaller than tets of that size allow; use a coarser "
               "surface.obj for fewer tets";
     info.note = note.str();
+  }
+  if (!crashes.empty()) {
+    std::ostringstream note;
+    note << (info.note.empty() ? "" : "; ") << crashes.size()
+         << " TetGen run(s) failed on merged facets and were repeated with a larger facet "
+            "merge angle (first: "
+         << crashes.front() << "); the mesh is from -" << switches;
+    info.note += note.str();
   }
   info.max_volume_mm3 = max_volume;
   info.tetgen_switches = switches;

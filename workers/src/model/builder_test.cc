@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <set>
@@ -160,18 +161,27 @@ TEST_F(BuiltModel, MusclesHaveTetsUnitFibersAndTheirMaterial) {
       EXPECT_GT(std::abs(d.x()), 0.95) << t;
     }
   }
-  // Where the levator crosses the upper lip tube, the nearer fibre wins:
-  // tets at the lip line (z ≈ 45.5 mm) near x = 45 mm belong to the lip.
-  int lip_at_crossing = 0;
+  // Where the levator crosses the upper lip tube, the nearer fibre wins: a
+  // tet whose centroid lies inside both tubes belongs to the muscle whose
+  // fibre is nearer (lip: (5, 10, 45)–(40, 8, 46)–(75, 10, 45) mm, radius 4;
+  // levator: (45, 12, 36)–(45, 12, 56) mm, radius 3).
+  auto distance = [](const Eigen::Vector3d& p, const Eigen::Vector3d& a, const Eigen::Vector3d& e) {
+    const double t = std::clamp((p - a).dot(e - a) / (e - a).squaredNorm(), 0.0, 1.0);
+    return (a + t * (e - a) - p).norm();
+  };
+  int in_both = 0;
   for (int t = 0; t < b.tets_size() / 4; ++t) {
     Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
-    for (int c = 0; c < 4; ++c) centroid += Node(b, b.tets(4 * t + c)) / 4;
-    if ((centroid - Eigen::Vector3d(0.045, 0.0085, 0.0455)).norm() < 0.0015) {
-      EXPECT_EQ(b.tet_muscle(t), 0) << t;
-      ++lip_at_crossing;
-    }
+    for (int c = 0; c < 4; ++c) centroid += Node(b, b.tets(4 * t + c)) * 1e3 / 4;  // mm
+    const double lip = std::min(distance(centroid, {5, 10, 45}, {40, 8, 46}),
+                                distance(centroid, {40, 8, 46}, {75, 10, 45}));
+    const double levator = distance(centroid, {45, 12, 36}, {45, 12, 56});
+    if (lip >= 4.0 || levator >= 3.0 || std::abs(lip - levator) < 1e-6) continue;
+    ++in_both;
+    EXPECT_EQ(b.tet_muscle(t), lip < levator ? 0 : 2) << t << ": lip " << lip << " mm, levator "
+                                                      << levator << " mm";
   }
-  EXPECT_GT(lip_at_crossing, 0);
+  EXPECT_GT(in_both, 0);
 }
 
 TEST_F(BuiltModel, NodeSetsAreDisjointNonEmptyAndOnTheirBones) {

@@ -110,6 +110,8 @@ std::string BundleInfoJson(const BundleInfo& info, const std::string& sha256) {
       {"mean_radius_edge_ratio", info.mean_radius_edge_ratio},
       {"quality_bound", info.quality_bound},
       {"tets_above_quality_bound", info.tets_above_quality_bound},
+      {"fraction_above_quality_bound",
+       info.tets ? static_cast<double>(info.tets_above_quality_bound) / info.tets : 0.0},
       {"volume_cm3", info.volume_cm3},
       {"max_marker_distance_mm", info.max_marker_distance_mm},
       {"tets_per_muscle", info.tets_per_muscle}};

@@ -43,8 +43,8 @@ def generate_command(
     thick over a fixed maxilla/cranium interface and a jaw-driven mandible
     interface, 39 muscles and ~250 markers. A PNG (front and side: skin, muscles,
     markers) is written beside it as preview.png. Build the simulation model
-    from it with `physeme-model build OUT BUNDLE --tets N`. Below about
-    27,000 tets the face's thin regions (a 5 mm forehead) set the resolution floor.
+    from it with `physeme-model build OUT BUNDLE --tets N`: any target from
+    about 10,000 tets up is reached within ~15 %.
     """
     spec = generate_face(out, target_tets=tets, seed=seed)
     surface = build_surface(surface_spacing_for(tets))

@@ -21,6 +21,7 @@ mouth slit's walls are ``cavity``.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -119,25 +120,72 @@ class Surface:
     regions: npt.NDArray[np.int64]  # F indices into REGIONS
 
 
+MOUTH_GAP_MM = 1.2  # half the lips' parting at the midline
+# The cut rim's corners are rounded with these radii (mm), clear of every
+# muscle's fibres (the masseter's and platysma's come within 16 mm of the lower
+# corners). Larger radii measured no better: 16/25 mm gave 0.8% of the tets
+# above the quality bound at 30k tets, 12/12 mm 0.3%.
+CORNER_RADII_MM = {"bottom": 12.0, "top": 12.0}
+
+
 def _mouth_gap(x: FloatArray, gap: float) -> FloatArray:
     inside = np.abs(x) < MOUTH_HALF_WIDTH
     return np.where(inside, gap * np.sqrt(np.clip(1 - (x / MOUTH_HALF_WIDTH) ** 2, 0, 1)), 0.0)
 
 
+def _axis(breaks: list[float], spacing_mm: float) -> FloatArray:
+    """Nodes from breaks[0] to breaks[-1] through every break, evenly spaced
+    (about ``spacing_mm``) between consecutive breaks."""
+    parts = [np.array([breaks[0]])]
+    for a, b in itertools.pairwise(breaks):
+        cells = max(1, round((b - a) / spacing_mm))
+        parts.append(np.linspace(a, b, cells + 1)[1:])
+    return np.concatenate(parts)
+
+
+def _round_corners(plane: FloatArray) -> FloatArray:
+    """Maps the corner squares of the rectangular cut rim onto quarter disks.
+
+    At the rectangle's corners two rim walls meet over the steeply receding
+    sides of the head, an input angle far below what quality tets can fill;
+    rounding them leaves a smooth rim. Inside a corner square of side R
+    (CORNER_RADII_MM), the point at (a, b) from the disk's centre moves to
+    (a, b)·max(a, b)/|(a, b)|, so the grid stays a grid and nothing outside the
+    squares moves."""
+    out = plane.copy()
+    for sx in (-1.0, 1.0):
+        for edge, sy, radius in (
+            (Y_BOTTOM, -1.0, CORNER_RADII_MM["bottom"]),
+            (Y_TOP, 1.0, CORNER_RADII_MM["top"]),
+        ):
+            centre = np.array([sx * (X_HALF_WIDTH - radius), edge - sy * radius])
+            local = (plane - centre) * [sx, sy]
+            inside = (local[:, 0] > 0) & (local[:, 1] > 0)
+            v = local[inside]
+            scale = v.max(axis=1) / np.linalg.norm(v, axis=1)
+            out[inside] = centre + v * scale[:, None] * [sx, sy]
+    return out
+
+
 def build_surface(spacing_mm: float) -> Surface:
     """Triangulates the shell: skin, bone, rim and mouth walls, one closed manifold.
 
-    The (x, y) domain is a structured grid whose row y = 0 and columns
-    x = ±25 fall on the mouth; the grid nodes strictly inside the mouth on that
-    row are doubled (an upper-lip and a lower-lip copy, opened by a small gap)
-    so the mouth is a slit through the whole thickness.
+    The (x, y) domain is the rectangle [−68, 68] × [−54, 110] mm with rounded
+    corners, whatever the spacing: a structured grid, evenly spaced (about
+    ``spacing_mm``, any value) between the breaks x = ±25 (the mouth corners),
+    x = ±68 and y = −54, 0 (the mouth), 110. The grid nodes strictly inside the
+    mouth on the row y = 0 are doubled (an upper-lip and a lower-lip copy,
+    opened by the lips' parting) so the mouth is a slit through the whole
+    thickness.
     """
-    step = MOUTH_HALF_WIDTH / max(1, round(MOUTH_HALF_WIDTH / spacing_mm))
-    nx = math.ceil(X_HALF_WIDTH / step)
-    xs = np.arange(-nx, nx + 1) * step
-    ys = np.arange(math.floor(Y_BOTTOM / step), math.ceil(Y_TOP / step) + 1) * step
+    if not spacing_mm > 0:
+        raise ValueError(f"spacing_mm must be > 0, got {spacing_mm}")
+    xs = _axis([-X_HALF_WIDTH, -MOUTH_HALF_WIDTH, MOUTH_HALF_WIDTH, X_HALF_WIDTH], spacing_mm)
+    if len([x for x in xs if abs(x) < MOUTH_HALF_WIDTH - 1e-9]) == 0:
+        xs = np.sort(np.concatenate([xs, [0.0]]))  # the slit needs a node between the corners
+    ys = _axis([Y_BOTTOM, 0.0, Y_TOP], spacing_mm)
     j_mouth = int(np.argmin(np.abs(ys)))
-    gap = min(1.2, 0.4 * step)
+    gap = MOUTH_GAP_MM
 
     # Planar vertices: grid nodes, then lower-lip copies of the slit nodes.
     grid_x, grid_y = np.meshgrid(xs, ys, indexing="xy")  # rows = y
@@ -153,7 +201,7 @@ def build_surface(spacing_mm: float) -> Surface:
         lower_copy[i] = len(px)
         px.append(float(xs[i]))
         py.append(-offset)
-    plane = np.column_stack([px, py])
+    plane = _round_corners(np.column_stack([px, py]))
 
     def node(j: int, i: int, below_slit: bool) -> int:
         if j == j_mouth and below_slit and i in lower_copy:
@@ -411,35 +459,25 @@ def landmarks() -> dict[str, Vec3]:
     }
 
 
-# Tets that TetGen (quality 1.5, no volume bound) makes for this face as a
-# function of the surface spacing h, measured: h = 9, 7, 5, 2.94 mm → 27.4k,
-# 32.6k, 46.8k, 160k tets, fitted by N(h) ≈ B + A·(h_ref / h)^p (A raised to 180k from
-# the fit's 138k: builds at h = 3.5 and 4.8 mm gave 1.3× the fit). The floor B
-# comes from the thin regions (5 mm forehead): quality tets cannot be much
-# larger than the flesh is thick. Above what the surface alone forces, the
-# builder's volume bound adds tets.
-_TETS_FLOOR = 22_000.0
-_TETS_AT_REF = 180_000.0
-_REF_SPACING_MM = 2.94
-_SPACING_EXPONENT = 3.23
+# The surface spacing follows the tets' own size at the target, h ≈ c·(V/N)^(1/3)
+# (V ≈ 230 cm³, the flesh volume), so the surface is resolved about as finely as
+# the volume. The count itself is the builder's: with its facet merging
+# (physeme-model build --facet-angle) the surface no longer forces tets, the
+# face alone needs ~5k at quality 1.5, and the volume bound supplies the rest.
+_FLESH_VOLUME_MM3 = 230_000.0
+_SPACING_PER_TET_SIZE = 3.1
 MIN_SPACING_MM = 2.0
-MAX_SPACING_MM = 9.0
+MAX_SPACING_MM = 10.0
 
 
 def surface_spacing_for(target_tets: int) -> float:
     """Grid spacing (mm) of the skin and bone surfaces for a model of about
-    ``target_tets`` tets; below ~27k tets the spacing saturates at 9 mm (the
-    resolution floor of this face at quality 1.5), above ~500k at 2 mm (the
-    builder's volume bound then supplies the rest)."""
-    excess = max(float(target_tets) - _TETS_FLOOR, 1.0)
-    spacing = _REF_SPACING_MM * (_TETS_AT_REF / excess) ** (1.0 / _SPACING_EXPONENT)
-    return float(np.clip(spacing, MIN_SPACING_MM, MAX_SPACING_MM))
-
-
-def min_achievable_tets() -> int:
-    """About the fewest tets the builder can make of this face at quality 1.5."""
-    ratio = _REF_SPACING_MM / MAX_SPACING_MM
-    return int(_TETS_FLOOR + _TETS_AT_REF * ratio**_SPACING_EXPONENT)
+    ``target_tets`` tets: about three mean tet sizes, clipped to 2–10 mm
+    (≈ 10 mm at 10k tets, 6 mm at 30k, 2 mm from ~1M on)."""
+    if target_tets <= 0:
+        raise ValueError(f"target_tets must be > 0, got {target_tets}")
+    size = (_FLESH_VOLUME_MM3 / float(target_tets)) ** (1.0 / 3.0)
+    return float(np.clip(_SPACING_PER_TET_SIZE * size, MIN_SPACING_MM, MAX_SPACING_MM))
 
 
 def generate_face(out: Path, target_tets: int = 30000, seed: int = 0) -> AnatomySpec:

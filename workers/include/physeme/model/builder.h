@@ -1,8 +1,8 @@
 // The model builder: anatomy spec → TetGen mesh → model bundle.
 //
 // BuildModel meshes the flesh volume with TetGen (constrained, quality
-// Delaunay: switches "pzq<quality>a<max volume>Q", boundary faces keep their
-// region as TetGen facet markers), then derives
+// Delaunay: switches "p<facet merge angle>zq<quality>a<max volume>Q", boundary
+// faces keep their region as TetGen facet markers), then derives
 //   - node sets: nodes on bone_fixed faces are fixed, nodes on bone_jaw faces
 //     move with the jaw (a node on both is fixed; the sets are disjoint);
 //   - per-tet muscle membership: a tet belongs to a muscle when its centroid
@@ -17,23 +17,41 @@
 //     their closest skin triangle (barycentric + signed normal offset),
 //     landmarks and the jaw frame, all in metres.
 //
-// "About N tets": the first TetGen run uses a max tet volume of
-// 1.1 · V / N (V = enclosed volume); if the count is off by more than 15% it
-// is rescaled by the ratio and TetGen runs once more. The result is
-// deterministic for a given spec and options (`seed` permutes TetGen's
-// insertion order; 0 keeps the file's order).
+// "About N tets": the first TetGen run uses a max tet volume of 4 · V / N
+// (V = enclosed volume); while the count is off by more than 8% the bound is
+// re-aimed through a power-law fit of the last two runs (at most 4 runs) and
+// the run closest to N is kept. The result is deterministic for a given spec
+// and options (`seed` permutes TetGen's insertion order; 0 keeps the file's
+// order).
+//
+// Facets: a triangulated curved surface given to TetGen as one facet per
+// triangle makes every triangle edge a segment TetGen must keep; it then
+// splits them near the opposite surface of thin regions and rejects Steiner
+// points near them, which multiplies the tet count and leaves many tets above
+// the quality bound (5–10% on the generated face). Adjacent triangles of one
+// region meeting at a dihedral angle above `facet_merge_angle_deg` are
+// therefore merged into one facet (TetGen -p<angle>), so TetGen may flip and
+// split them freely; the surface then deviates from the input triangles by at
+// most their sagitta at that angle. TetGen 1.5 can fail an internal assert on
+// merged facets that are not planar, or leave an input vertex off its
+// region's surface; every run happens in a child process, every input vertex
+// is checked to be on the meshed surface of each region it had, and a run
+// that crashes or fails the check is repeated with the next larger angle (170,
+// 175, 178, 179.9 = TetGen's default, which merges only coplanar facets); the
+// summary's note says so.
 //
 // Quality: TetGen refines until every tet's radius-edge ratio is ≤ `quality`,
 // except where it rejects the Steiner point at a bad tet's circumcentre
 // (inside a vertex's protecting ball near sharp or small input features,
 // nearly on an existing vertex, or on a boundary face it may not split).
-// Only bounds ≥ 2 are guaranteed; below that a few tets (typically < 0.1%,
-// next to the boundary) may exceed the bound. `physeme-model info` reports
-// them as tets_above_quality_bound.
+// Only bounds ≥ 2 are guaranteed; below that a few tets (typically < 1%,
+// next to sharp input edges) may exceed the bound. `physeme-model info`
+// reports them as tets_above_quality_bound.
 //
 // Errors a user can cause (invalid spec, a muscle that gets no tets, a marker
 // farther than max_marker_distance_mm from the skin, TetGen refusing the
-// surface) throw std::invalid_argument. Thread-safe (TetGen keeps no globals).
+// surface) throw std::invalid_argument. Thread-safe (TetGen keeps no globals;
+// each run forks a child process, so the caller must allow fork()).
 #pragma once
 
 #include <cstdint>
@@ -49,6 +67,9 @@ struct BuildOptions {
   double quality = 1.5;                  // Radius-edge ratio bound, TetGen -q (≥ 1.1).
   uint64_t seed = 0;                     // 0 = input order; else permutes TetGen's input.
   double max_marker_distance_mm = 10.0;  // Markers farther from the skin are an error.
+  // Adjacent surface triangles of one region whose dihedral angle exceeds
+  // this (degrees) form one TetGen facet (see top); 179.9 = TetGen's default.
+  double facet_merge_angle_deg = 165.0;
 
   bool IsValid(std::string* why) const;
 };
