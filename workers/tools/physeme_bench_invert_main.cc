@@ -15,8 +15,9 @@
 // exact, once per frame, reused across frames). Reported per row:
 // marker_rms_mm (RMS over frames and markers of the 3-D error), median and
 // p90 seconds per frame, factor_s (one numeric CHOLMOD factorization of K
-// at a mid-sequence state), frame_over_factor = median / factor_s, mean LM and
-// Newton iterations per frame, cold_median_frame_s (C frames each started
+// at a mid-sequence state: the median of samples taken before and, every 10
+// frames, during the runs), frame_over_factor = median / factor_s, mean LM
+// steps and Newton iterations per frame, cold_median_frame_s (C frames each started
 // from the rest state instead of the previous frame), peak_mem_mb (peak RSS).
 // With --output json, stdout holds exactly {"rows": [...]}; progress on stderr.
 #include <sys/resource.h>
@@ -181,22 +182,25 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
       if (f == cfg.frames / 2) x_mid = x;
     }
   }
-  // One factorization of K at a mid-sequence state.
-  double factor_s = 0;
+  // One factorization of K at a mid-sequence state: timed 3 times here and
+  // once more every kFactorSampleFrames frames of every run (between frames,
+  // outside their timing), and factor_s is the median of all samples, so a
+  // machine whose load changes during the run skews frame_over_factor less.
+  fem::StiffnessMatrix k = model.assembler().MakeStiffness();
   {
-    fem::StiffnessMatrix k = model.assembler().MakeStiffness();
     Eigen::VectorXd forces;
     model.assembler().Evaluate(x_mid, a[cfg.frames / 2], physeme::material::HessianKind::kProjected,
                                &forces, &k);
-    solve::SparseCholesky chol;
-    chol.Analyze(k);
-    std::vector<double> times;
-    for (int r = 0; r < 3; ++r) {
-      chol.Factorize(k);
-      times.push_back(chol.factorize_seconds());
-    }
-    factor_s = Percentile(times, 0.5);
   }
+  solve::SparseCholesky chol;
+  chol.Analyze(k);
+  std::vector<double> factor_times;
+  auto sample_factor = [&]() {
+    chol.Factorize(k);
+    factor_times.push_back(chol.factorize_seconds());
+  };
+  for (int r = 0; r < 3; ++r) sample_factor();
+  constexpr int kFactorSampleFrames = 10;
   std::vector<inverse::JacobianPolicy> policies;
   if (cfg.jacobian == "exact" || cfg.jacobian == "all") policies.push_back(inverse::JacobianPolicy::kExact);
   if (cfg.jacobian == "once" || cfg.jacobian == "all") policies.push_back(inverse::JacobianPolicy::kOncePerFrame);
@@ -218,7 +222,6 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     row.muscles = n;
     row.markers = model.num_markers();
     row.noise_mm = cfg.noise_mm;
-    row.factor_s = factor_s;
     std::vector<double> seconds;
     double sq = 0;
     long visible = 0;
@@ -238,6 +241,7 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
       newton += r.newton_iterations;
       sens += r.sensitivity_solves;
       factors += r.factorizations;
+      if (r.frame % kFactorSampleFrames == 0) sample_factor();
       if (r.frame % 10 == 0)
         std::fprintf(stderr, "  [%s] frame %d: %s, %.3f s, RMS %.3f mm, %d LM, %d Newton\n",
                      policy_name, r.frame, inverse::FrameStatusName(r.status), r.seconds,
@@ -247,7 +251,8 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     row.marker_rms_mm = std::sqrt(sq / std::max(1L, visible));
     row.median_frame_s = Percentile(seconds, 0.5);
     row.p90_frame_s = Percentile(seconds, 0.9);
-    row.frame_over_factor = row.median_frame_s / factor_s;
+    row.factor_s = Percentile(factor_times, 0.5);
+    row.frame_over_factor = row.median_frame_s / row.factor_s;
     row.lm_iters = static_cast<double>(lm) / cfg.frames;
     row.newton_iters = static_cast<double>(newton) / cfg.frames;
     row.sensitivity_solves = static_cast<double>(sens) / cfg.frames;

@@ -426,6 +426,61 @@ TEST_F(InverseTest, BoundsHoldExactlyAndGarbageFramesDoNotPoisonTheShard) {
   EXPECT_LT((again.activations - truth.a[0]).cwiseAbs().maxCoeff(), 1e-3);
 }
 
+// Targets that ask for a negative activation of muscles 0 and 1 and for a
+// left slide past its limit (extrapolated linearly from forward solves): the
+// fit must hold those coordinates exactly on their bounds and still converge
+// in a few LM steps. With Ceres' clipped steps alone (bound_active_set =
+// false) every step's predicted decrease includes the clipped part, the step
+// ratio stays low at any radius and LM creeps.
+TEST_F(InverseTest, CoordinatesHeldOnTheirBoundsDoNotSlowLm) {
+  const JawLimits& l = coarse_.jaw_limits();
+  const int frames = 6;
+  Truth truth = MakeTruth(frames);
+  for (int f = 0; f < frames; ++f) {
+    truth.a[f](0) = truth.a[f](1) = 0.0;
+    truth.theta[f](1) = l.lower(1);
+  }
+  Truth pushed = truth;  // +0.15 of muscles 0, 1 and +0.5 mm of slide, to negate.
+  for (int f = 0; f < frames; ++f) {
+    pushed.a[f](0) = pushed.a[f](1) = 0.15;
+    pushed.theta[f](1) = l.lower(1) + 0.0005;
+  }
+  const std::vector<MarkerFrame> at = Simulate(coarse_, truth), in = Simulate(coarse_, pushed);
+  std::vector<MarkerFrame> targets;
+  for (int f = 0; f < frames; ++f) targets.push_back(at[f] - (in[f] - at[f]));
+  targets = AddNoise(targets, kNoiseMm * 1e-3, 0.0, 11);
+
+  auto run = [&](bool active_set, double* mean_steps) {
+    InverseOptions options;
+    options.bound_active_set = active_set;
+    options.max_lm_iterations = 50;
+    ShardSolver solver(coarse_, options);
+    std::vector<FrameResult> out;
+    solver.Run(targets, std::nullopt, [&](const FrameResult& r) {
+      out.push_back(r);
+      return true;
+    });
+    double steps = 0;
+    for (const FrameResult& r : out) steps += r.lm_iterations;
+    *mean_steps = steps / out.size();
+    return out;
+  };
+  double with = 0, without = 0;
+  const std::vector<FrameResult> held = run(true, &with);
+  const std::vector<FrameResult> clipped = run(false, &without);
+  std::printf("  LM steps per frame: active set %.2f, clipped steps only %.2f\n", with, without);
+  for (const FrameResult& r : held) {
+    EXPECT_EQ(r.status, FrameStatus::kConverged) << r.frame << ": " << r.message;
+    EXPECT_EQ(r.activations(0), 0.0) << r.frame;
+    EXPECT_EQ(r.activations(1), 0.0) << r.frame;
+    EXPECT_EQ(r.jaw(1), l.lower(1)) << r.frame;
+  }
+  for (size_t f = 0; f < held.size(); ++f)  // Not a worse fit for the fewer steps.
+    EXPECT_LT(held[f].cost, 1.01 * clipped[f].cost) << f;
+  EXPECT_LE(with, 4.0);
+  EXPECT_LT(with, without);
+}
+
 TEST_F(InverseTest, HeadMotionIsRemovedBeforeTheFit) {
   const Truth truth = MakeTruth(3);
   const std::vector<MarkerFrame> model_frames = Simulate(coarse_, truth);

@@ -3,6 +3,9 @@
 #include <ceres/ceres.h>
 #include <ceres/normal_prior.h>
 
+#include <Eigen/Cholesky>
+
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -55,7 +58,8 @@ bool InverseOptions::IsValid(std::string* why) const {
   if (max_lm_iterations < 1) return fail("max_lm_iterations must be ≥ 1");
   if (max_jacobian_age_frames < 1) return fail("max_jacobian_age_frames must be ≥ 1");
   if (refresh_after_lm_iterations < 1) return fail("refresh_after_lm_iterations must be ≥ 1");
-  if (!nonneg(function_tolerance) || !nonneg(gradient_tolerance) || !nonneg(parameter_tolerance))
+  if (!nonneg(function_tolerance) || !nonneg(gradient_tolerance) || !nonneg(parameter_tolerance) ||
+      !nonneg(model_decrease_tolerance))
     return fail("LM tolerances must be finite and ≥ 0");
   if (!(std::isfinite(initial_trust_region_radius) && initial_trust_region_radius > 0.0))
     return fail("initial_trust_region_radius must be > 0");
@@ -89,6 +93,9 @@ struct ShardSolver::Impl {
   Eigen::MatrixXd dx_dq;
   int dx_dq_age = 0;  // Frames since it was computed.
   bool refresh = true;
+  // LM trust-region radius to start the next round or frame with (0 = the
+  // options' initial radius).
+  double radius = 0.0;
 };
 
 namespace {
@@ -151,6 +158,16 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
   void SolveAt(const double* a, const double* theta) {
     point_a_ = Eigen::Map<const Eigen::VectorXd>(a, n_);
     point_theta_ = Eigen::Map<const Eigen::Vector3d>(theta);
+    if (have_center_ && point_a_ == center_a_ && point_theta_ == center_theta_) {
+      // Back at the last accepted iterate (after a rejected trial, or a new
+      // Ceres solve of the same frame): its equilibrium, markers and
+      // Jacobian are at hand.
+      x_ = x_center_;
+      positions_ = center_positions_;
+      jacobian_ = center_jacobian_;
+      ok_ = solved_ = jacobian_ready_ = true;
+      return;
+    }
     x_ = x_center_;
     if (predict_ && dx_dq_->rows() == x_.size()) {
       // First-order prediction x_c + (dx/dq) Δq: Newton starts at a residual
@@ -199,6 +216,8 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
     jacobian_ready_ = true;
     // Jacobians are requested at accepted iterates: warm-start from here on.
     x_center_ = x_;
+    center_positions_ = positions_;
+    center_jacobian_ = jacobian_;
     center_a_ = point_a_;
     center_theta_ = point_theta_;
     have_center_ = true;
@@ -219,8 +238,8 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
   Eigen::VectorXd point_a_;
   Eigen::Vector3d point_theta_ = Eigen::Vector3d::Zero();
   bool solved_ = false, ok_ = false, first_ok_ = false, jacobian_ready_ = false;
-  markers::MarkerMatrix positions_;
-  Eigen::MatrixXd jacobian_;
+  markers::MarkerMatrix positions_, center_positions_;
+  Eigen::MatrixXd jacobian_, center_jacobian_;
 };
 
 // r = 1000 wᵢ (mᵢ(x*(q)) − m̂ᵢ) over the visible fitted markers, mm.
@@ -272,13 +291,159 @@ class MarkerCost final : public ceres::CostFunction {
   int n_ = 0;
 };
 
-void AddPrior(ceres::Problem* problem, double* block, const Eigen::VectorXd& scale,
-              const Eigen::VectorXd& center) {
+void AddPrior(ceres::Problem* problem, std::vector<ceres::ResidualBlockId>* blocks, double* block,
+              const Eigen::VectorXd& scale, const Eigen::VectorXd& center) {
   if (scale.isZero()) return;
   ceres::Matrix a = scale.asDiagonal();
   ceres::Vector b = center;
-  problem->AddResidualBlock(new ceres::NormalPrior(a, b), nullptr, block);
+  blocks->push_back(problem->AddResidualBlock(new ceres::NormalPrior(a, b), nullptr, block));
 }
+
+// Holds the coordinates fixed[offset + i] of a parameter block constant.
+void HoldFixed(ceres::Problem* problem, double* block, int size, int offset,
+               const std::vector<bool>& fixed) {
+  std::vector<int> held;
+  for (int i = 0; i < size; ++i)
+    if (fixed[offset + i]) held.push_back(i);
+  if (held.empty()) return;
+  if (static_cast<int>(held.size()) == size) {
+    problem->SetParameterBlockConstant(block);
+  } else {
+    problem->SetManifold(block, new ceres::SubsetManifold(size, held));
+  }
+}
+
+// The LM radius a round or frame starts with: the one the last round ended
+// with, given room to grow (×2), at most the options' initial radius and at
+// least 1 (LM is scale-invariant here: Ceres scales the Jacobian columns).
+// Starting every frame at a Gauss-Newton-like radius (1e4) cost 2-4 rejected
+// trial points (each an equilibrium solve) per frame where the problem needs
+// damping.
+double StartRadius(double carried, double initial) {
+  if (!(carried > 0.0)) return initial;
+  return std::clamp(2.0 * carried, std::min(1.0, initial), initial);
+}
+
+// Active-set rounds of one frame at most; the last round keeps its set.
+constexpr int kMaxActiveSetRounds = 10;
+
+// Ceres' LM ignores the bounds when it computes a step and clips the step
+// afterwards; where coordinates sit on a bound with the cost pushing them
+// outward (activations at 0, jaw slides at their limit), the clipped part of
+// every step is predicted decrease that never comes, the step ratio stays
+// small at any radius, and LM creeps (measured: 13-20 iterations for such
+// frames instead of 2-3). This monitor runs after the start point and after
+// every accepted step, when the Jacobian there is at hand, and
+//  - computes the coordinates that the KKT conditions hold on their bounds
+//    (on a bound, gradient pointing out of the box); if that set differs
+//    from the one this round holds fixed, it ends the round (the caller
+//    starts the next with that set, at the same point: no new solve);
+//  - otherwise computes the Gauss-Newton decrease ½ g_Fᵀ (J_FᵀJ_F)⁻¹ g_F on
+//    the free coordinates F and ends the frame as stationary when it is at
+//    most `tolerance` × cost. That is Ceres' function tolerance, tested on
+//    the model instead of on one more trial point, which would cost one
+//    more equilibrium solve.
+class ActiveSetMonitor final : public ceres::IterationCallback {
+ public:
+  enum class Outcome { kNone, kActiveSetChanged, kStationary };
+
+  ActiveSetMonitor(const ceres::Problem* problem, std::vector<ceres::ResidualBlockId> blocks,
+                   const double* a, const double* theta, int n, const Eigen::VectorXd& lower,
+                   const Eigen::VectorXd& upper, std::vector<bool> fixed, bool may_change_set,
+                   double tolerance)
+      : problem_(problem), blocks_(std::move(blocks)), a_(a), theta_(theta), n_(n),
+        lower_(lower), upper_(upper), fixed_(std::move(fixed)), wanted_(fixed_),
+        may_change_set_(may_change_set), tolerance_(tolerance) {}
+
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary& s) override {
+    if (s.iteration > 0 && !s.step_is_successful) return ceres::SOLVER_CONTINUE;
+    Eigen::VectorXd r;
+    Eigen::MatrixXd j;
+    if (!Linearize(&r, &j)) return ceres::SOLVER_CONTINUE;
+    const Eigen::VectorXd g = j.transpose() * r;
+    const int size = n_ + 3;
+    std::vector<int> free;
+    for (int i = 0; i < size; ++i) {
+      const double q = i < n_ ? a_[i] : theta_[i - n_];
+      const double eps = 1e-12 * (upper_(i) - lower_(i));
+      const bool at_lower = q <= lower_(i) + eps, at_upper = q >= upper_(i) - eps;
+      wanted_[i] = (at_lower && g(i) >= 0.0) || (at_upper && g(i) <= 0.0);
+      if (!wanted_[i]) free.push_back(i);
+    }
+    if (may_change_set_ && wanted_ != fixed_) {
+      outcome_ = Outcome::kActiveSetChanged;
+      return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+    }
+    double decrease = 0.0;
+    if (!free.empty()) {
+      Eigen::MatrixXd jf(j.rows(), free.size());
+      Eigen::VectorXd gf(free.size());
+      for (size_t k = 0; k < free.size(); ++k) {
+        jf.col(k) = j.col(free[k]);
+        gf(k) = g(free[k]);
+      }
+      const Eigen::MatrixXd h = jf.transpose() * jf;
+      const Eigen::LDLT<Eigen::MatrixXd> ldlt(h);
+      if (ldlt.info() != Eigen::Success) return ceres::SOLVER_CONTINUE;
+      decrease = 0.5 * gf.dot(ldlt.solve(gf));
+      if (!std::isfinite(decrease)) return ceres::SOLVER_CONTINUE;
+    }
+    if (decrease <= tolerance_ * s.cost) {
+      outcome_ = Outcome::kStationary;
+      return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+
+  Outcome outcome() const { return outcome_; }
+  // The coordinates the KKT conditions hold on their bounds at the last check.
+  const std::vector<bool>& wanted() const { return wanted_; }
+
+ private:
+  // All residuals and their Jacobian w.r.t. the n + 3 coordinates (held ones
+  // included) at the parameter blocks' values, from the cost functions
+  // directly (the data block reads the equilibrium and Jacobian the
+  // evaluation already holds for this point).
+  bool Linearize(Eigen::VectorXd* r, Eigen::MatrixXd* j) const {
+    using RowMajor = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+    int rows = 0;
+    for (ceres::ResidualBlockId id : blocks_)
+      rows += problem_->GetCostFunctionForResidualBlock(id)->num_residuals();
+    r->resize(rows);
+    j->setZero(rows, n_ + 3);
+    int row = 0;
+    std::vector<double*> params;
+    for (ceres::ResidualBlockId id : blocks_) {
+      const ceres::CostFunction* cost = problem_->GetCostFunctionForResidualBlock(id);
+      problem_->GetParameterBlocksForResidualBlock(id, &params);
+      const int m = cost->num_residuals();
+      std::vector<RowMajor> jac(params.size());
+      std::vector<double*> jac_ptrs(params.size());
+      for (size_t b = 0; b < params.size(); ++b) {
+        jac[b].resize(m, cost->parameter_block_sizes()[b]);
+        jac_ptrs[b] = jac[b].data();
+      }
+      if (!cost->Evaluate(params.data(), r->data() + row, jac_ptrs.data())) return false;
+      for (size_t b = 0; b < params.size(); ++b) {
+        const int offset = params[b] == a_ ? 0 : n_;
+        j->block(row, offset, m, jac[b].cols()) = jac[b];
+      }
+      row += m;
+    }
+    return r->allFinite() && j->allFinite();
+  }
+
+  const ceres::Problem* problem_;
+  std::vector<ceres::ResidualBlockId> blocks_;
+  const double* a_;
+  const double* theta_;
+  int n_;
+  Eigen::VectorXd lower_, upper_;
+  std::vector<bool> fixed_, wanted_;
+  bool may_change_set_;
+  double tolerance_;
+  Outcome outcome_ = Outcome::kNone;
+};
 
 }  // namespace
 
@@ -333,6 +498,7 @@ void ShardSolver::Reset(const InverseState& state) {
     throw std::invalid_argument("InverseState: activations and jaw must be finite");
   mesh::CheckPositions(model_.mesh(), state.x, "InverseState.x");
   impl_->refresh = true;
+  impl_->radius = 0.0;
   state_.activations = state.activations.cwiseMax(0.0).cwiseMin(1.0);
   state_.jaw = state.jaw.cwiseMax(model_.jaw_limits().lower).cwiseMin(model_.jaw_limits().upper);
   state_.x = state.x;
@@ -427,35 +593,15 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
   FrameEvaluation evaluation(model_, &impl_->solver, options_.jacobian_policy,
                              options_.predict_equilibrium, &impl_->dx_dq, a.data(), theta.data(),
                              state_.x);
-  ceres::Problem::Options problem_options;
-  problem_options.evaluation_callback = &evaluation;
-  ceres::Problem problem(problem_options);
-  problem.AddParameterBlock(a.data(), n);
-  problem.AddParameterBlock(theta.data(), 3);
-  for (int i = 0; i < n; ++i) {
-    problem.SetParameterLowerBound(a.data(), i, 0.0);
-    problem.SetParameterUpperBound(a.data(), i, 1.0);
-  }
-  for (int k = 0; k < 3; ++k) {
-    problem.SetParameterLowerBound(theta.data(), k, limits.lower(k));
-    problem.SetParameterUpperBound(theta.data(), k, limits.upper(k));
-  }
-  problem.AddResidualBlock(new MarkerCost(&evaluation, visible, weights, targets, n), nullptr,
-                           a.data(), theta.data());
+  Eigen::VectorXd lower(n + 3), upper(n + 3);
+  lower << Eigen::VectorXd::Zero(n), limits.lower;
+  upper << Eigen::VectorXd::Ones(n), limits.upper;
   const Eigen::Vector3d lever(options_.jaw_lever_mm, 1000.0, 1000.0);
-  AddPrior(&problem, a.data(),
-           Eigen::VectorXd::Constant(n, std::sqrt(options_.temporal_activation_weight)),
-           state_.activations);
-  AddPrior(&problem, a.data(), Eigen::VectorXd::Constant(n, std::sqrt(options_.small_activation_weight)),
-           Eigen::VectorXd::Zero(n));
-  AddPrior(&problem, theta.data(), std::sqrt(options_.temporal_jaw_weight) * lever, state_.jaw);
-  AddPrior(&problem, theta.data(), std::sqrt(options_.jaw_prior_weight) * lever, limits.rest);
 
   ceres::Solver::Options so;
   so.minimizer_type = ceres::TRUST_REGION;
   so.trust_region_strategy_type = ceres::LEVENBERG_MARQUARDT;
   so.linear_solver_type = ceres::DENSE_QR;
-  so.max_num_iterations = options_.max_lm_iterations;
   so.function_tolerance = options_.function_tolerance;
   so.gradient_tolerance = options_.gradient_tolerance;
   so.parameter_tolerance = options_.parameter_tolerance;
@@ -464,13 +610,71 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
   so.minimizer_progress_to_stdout = false;
   so.num_threads = 1;
   // Ceres' projected line search for bound-constrained problems evaluates
-  // gradients (= sensitivity solves) along the step; the box projection of
-  // the trust-region step is enough here.
+  // gradients (= sensitivity solves) along the step; the active set below
+  // takes care of the bounds.
   so.max_num_line_search_step_size_iterations = 0;
-  ceres::Solver::Summary summary;
-  ceres::Solve(so, &problem, &summary);
+  // The monitor reads the accepted iterate from the parameter blocks.
+  so.update_state_every_iteration = true;
 
-  result.lm_iterations = summary.num_successful_steps + summary.num_unsuccessful_steps;
+  // Active-set rounds (see ActiveSetMonitor): each round is one Ceres solve
+  // with the coordinates of `fixed` held at their bounds; a round ends when
+  // the set the KKT conditions ask for differs (the next round starts at the
+  // same point, whose equilibrium and Jacobian are reused), or at a
+  // stationary point of the free coordinates.
+  std::vector<bool> fixed(n + 3, false);
+  ceres::Solver::Summary summary;
+  bool stationary = false;
+  int rounds = 0;
+  while (true) {
+    ++rounds;
+    ceres::Problem::Options problem_options;
+    problem_options.evaluation_callback = &evaluation;
+    ceres::Problem problem(problem_options);
+    problem.AddParameterBlock(a.data(), n);
+    problem.AddParameterBlock(theta.data(), 3);
+    for (int i = 0; i < n; ++i) {
+      problem.SetParameterLowerBound(a.data(), i, 0.0);
+      problem.SetParameterUpperBound(a.data(), i, 1.0);
+    }
+    for (int k = 0; k < 3; ++k) {
+      problem.SetParameterLowerBound(theta.data(), k, limits.lower(k));
+      problem.SetParameterUpperBound(theta.data(), k, limits.upper(k));
+    }
+    HoldFixed(&problem, a.data(), n, 0, fixed);
+    HoldFixed(&problem, theta.data(), 3, n, fixed);
+    std::vector<ceres::ResidualBlockId> blocks;
+    blocks.push_back(problem.AddResidualBlock(
+        new MarkerCost(&evaluation, visible, weights, targets, n), nullptr, a.data(), theta.data()));
+    AddPrior(&problem, &blocks, a.data(),
+             Eigen::VectorXd::Constant(n, std::sqrt(options_.temporal_activation_weight)),
+             state_.activations);
+    AddPrior(&problem, &blocks, a.data(),
+             Eigen::VectorXd::Constant(n, std::sqrt(options_.small_activation_weight)),
+             Eigen::VectorXd::Zero(n));
+    AddPrior(&problem, &blocks, theta.data(), std::sqrt(options_.temporal_jaw_weight) * lever,
+             state_.jaw);
+    AddPrior(&problem, &blocks, theta.data(), std::sqrt(options_.jaw_prior_weight) * lever,
+             limits.rest);
+    const int remaining = options_.max_lm_iterations - result.lm_iterations;
+    ActiveSetMonitor monitor(&problem, blocks, a.data(), theta.data(), n, lower, upper, fixed,
+                             /*may_change_set=*/options_.bound_active_set &&
+                                 rounds < kMaxActiveSetRounds,
+                             options_.model_decrease_tolerance);
+    so.callbacks = {&monitor};
+    so.max_num_iterations = remaining;
+    so.initial_trust_region_radius = StartRadius(impl_->radius, options_.initial_trust_region_radius);
+    ceres::Solve(so, &problem, &summary);
+    // Trust-region steps tried (iteration 0, the start point, is no step).
+    for (const ceres::IterationSummary& it : summary.iterations) result.lm_iterations += it.iteration > 0;
+    if (!summary.iterations.empty()) impl_->radius = summary.iterations.back().trust_region_radius;
+    if (monitor.outcome() == ActiveSetMonitor::Outcome::kActiveSetChanged &&
+        result.lm_iterations < options_.max_lm_iterations) {
+      fixed = monitor.wanted();
+      continue;
+    }
+    stationary = monitor.outcome() == ActiveSetMonitor::Outcome::kStationary;
+    break;
+  }
   ++impl_->dx_dq_age;
   // A frame that struggled (or failed below) refreshes the sensitivities next time.
   if (result.lm_iterations > options_.refresh_after_lm_iterations) impl_->refresh = true;
@@ -517,10 +721,15 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
   }
   result.marker_rms_mm = std::sqrt(sum / visible.size());
   result.marker_max_mm = worst;
-  if (summary.termination_type != ceres::CONVERGENCE)
+  const std::string how = stationary
+                              ? "the Gauss-Newton decrease on the free coordinates is below " +
+                                    std::to_string(options_.model_decrease_tolerance) +
+                                    " of the cost"
+                              : summary.message;
+  if (!stationary && summary.termination_type != ceres::CONVERGENCE)
     return finish(FrameStatus::kNotConverged,
                   std::string(ceres::TerminationTypeToString(summary.termination_type)) + ": " +
-                      summary.message);
+                      how);
   if (!(result.marker_rms_mm <= options_.max_marker_rms_mm))
     return finish(FrameStatus::kNotConverged,
                   "marker RMS " + std::to_string(result.marker_rms_mm) + " mm exceeds " +
@@ -528,7 +737,7 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
   state_.activations = a;
   state_.jaw = theta;
   state_.x = std::move(x);
-  return finish(FrameStatus::kConverged, summary.message);
+  return finish(FrameStatus::kConverged, how);
 }
 
 InverseState ShardSolver::Run(const std::vector<MarkerFrame>& frames,

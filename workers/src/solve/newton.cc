@@ -23,6 +23,14 @@ void AddToFree(const mesh::TetMesh& mesh, const Eigen::VectorXd& step, double al
     x->row(free[k]) += alpha * step.segment<3>(3 * k).transpose();
 }
 
+// Largest node displacement of a step over the free nodes (3 entries each).
+double MaxNodeStep(const Eigen::VectorXd& step, double alpha) {
+  double worst = 0.0;
+  for (Eigen::Index k = 0; 3 * k < step.size(); ++k)
+    worst = std::max(worst, step.segment<3>(3 * k).squaredNorm());
+  return alpha * std::sqrt(worst);
+}
+
 }  // namespace
 
 const char* NewtonStatusName(NewtonStatus status) {
@@ -56,6 +64,8 @@ bool NewtonOptions::IsValid(std::string* why) const {
   if (pcg_max_iterations < 1) return fail("pcg_max_iterations must be ≥ 1");
   if (!(chord_contraction >= 0.0 && chord_contraction < 1.0))
     return fail("chord_contraction must be in [0, 1)");
+  if (!(step_tolerance >= 0.0 && std::isfinite(step_tolerance)))
+    return fail("step_tolerance must be finite and ≥ 0");
   return true;
 }
 
@@ -185,6 +195,10 @@ NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
         residual = trial_residual;
         s.iterations += 1;
         s.chord_iterations += 1;
+        if (options_.step_tolerance > 0.0 && MaxNodeStep(step, 1.0) <= options_.step_tolerance) {
+          s.status = NewtonStatus::kConverged;
+          break;
+        }
         continue;
       }
       try_chord = false;
@@ -264,6 +278,11 @@ NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
     current = trial_summary;
     residual = trial_residual;
     s.iterations += 1;
+    if (options_.step_tolerance > 0.0 && alpha == 1.0 &&
+        MaxNodeStep(step, 1.0) <= options_.step_tolerance) {
+      s.status = NewtonStatus::kConverged;
+      break;
+    }
   }
   if (s.iterations > s.chord_iterations) {  // Chord steps alone leave the choice as it was.
     last_solve_ended_exact_ = s.status == NewtonStatus::kConverged && last_step_exact;

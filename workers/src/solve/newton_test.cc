@@ -4,6 +4,7 @@
 
 #include <Eigen/LU>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <stdexcept>
 
@@ -232,6 +233,48 @@ TEST_F(MuscleBundleTest, PcgWithPreviousFactorAndExactHessianAgreeWithCholesky) 
   const NewtonSummary se = ex.Solve(Eigen::VectorXd::Constant(1, 0.22), Eigen::Vector3d::Zero(), &x_ex);
   ASSERT_EQ(se.status, NewtonStatus::kConverged) << se.message;
   EXPECT_LT((x_ex - x_ref).cwiseAbs().maxCoeff(), 1e-10);
+}
+
+// step_tolerance ends a warm-started chord/PCG solve once a full step moves
+// no node by more than the tolerance: fewer iterations, and the result within
+// about that distance of the tight solution.
+TEST_F(MuscleBundleTest, StepToleranceStopsWithinThatDistanceOfTheSolution) {
+  QuasistaticSolver reference(assembler_, Tight());
+  NodeMatrix x0 = mesh_.rest_positions();
+  ASSERT_EQ(reference.Solve(Eigen::VectorXd::Constant(1, 0.3), Eigen::Vector3d::Zero(), &x0).status,
+            NewtonStatus::kConverged);
+  NodeMatrix x_ref = x0;
+  ASSERT_EQ(reference.Solve(Eigen::VectorXd::Constant(1, 0.33), Eigen::Vector3d::Zero(), &x_ref).status,
+            NewtonStatus::kConverged);
+
+  auto solve = [&](double step_tolerance, NodeMatrix* x) {
+    NewtonOptions o = Tight();
+    o.linear_solver = LinearSolverType::kPcgWithPreviousFactor;
+    o.chord_contraction = 0.5;
+    o.step_tolerance = step_tolerance;
+    QuasistaticSolver solver(assembler_, o);
+    *x = x0;  // Factor at a = 0.3 cached, as in a warm-started sequence.
+    EXPECT_EQ(solver.Solve(Eigen::VectorXd::Constant(1, 0.3), Eigen::Vector3d::Zero(), x).status,
+              NewtonStatus::kConverged);
+    return solver.Solve(Eigen::VectorXd::Constant(1, 0.33), Eigen::Vector3d::Zero(), x);
+  };
+  NodeMatrix x_tight, x_loose;
+  const NewtonSummary tight = solve(0.0, &x_tight);
+  const double tolerance = 1e-5;  // The block's end moves by millimetres.
+  const NewtonSummary loose = solve(tolerance, &x_loose);
+  ASSERT_EQ(tight.status, NewtonStatus::kConverged) << tight.message;
+  ASSERT_EQ(loose.status, NewtonStatus::kConverged) << loose.message;
+  EXPECT_LT(loose.iterations, tight.iterations);
+  EXPECT_LT((x_tight - x_ref).cwiseAbs().maxCoeff(), 1e-10);
+  const double error = (x_loose - x_ref).rowwise().norm().maxCoeff();
+  EXPECT_GT(error, 0.0);
+  EXPECT_LT(error, tolerance);
+  std::printf("  iterations: tight %d, step tolerance %g m %d (node error %.2e m)\n",
+              tight.iterations, tolerance, loose.iterations, error);
+
+  NewtonOptions bad;
+  bad.step_tolerance = -1.0;
+  EXPECT_FALSE(bad.IsValid(nullptr));
 }
 
 TEST_F(MuscleBundleTest, BadInputThrowsAndNeverReturnsNan) {

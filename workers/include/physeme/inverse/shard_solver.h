@@ -33,10 +33,29 @@
 // Marquardt with DENSE_QR (#muscles + 3 unknowns); Ceres' projected line
 // search is off (it would cost a sensitivity solve per trial).
 //
-// Cost per warm frame (measured, see physeme-bench-invert): ~2 LM
-// iterations; with kExact that is ~2 sensitivity solves (each ≈ 2–3
-// factorizations' worth: the exact stiffness, unit-activation forces, K_FJ,
-// factor, blocked solve) plus ~4–6 Newton iterations (one assembly each).
+// Bounds as an active set: Ceres' LM computes its step ignoring the bounds
+// and clips it afterwards, so coordinates held on a bound by the cost
+// (activations at 0, jaw slides at a limit) made every step's predicted
+// decrease partly fictitious and LM crept (13–20 iterations on such frames
+// of the generated face). A frame is solved in rounds instead: each round
+// is one Ceres solve with the coordinates the KKT conditions put on their
+// bounds held constant (SubsetManifold); after the start point and every
+// accepted step an IterationCallback recomputes that set from the gradient
+// and ends the round when it changes (the next round restarts at the same
+// point, whose equilibrium and Jacobian are reused, so a round costs no
+// solve). The same callback ends the frame when the Gauss–Newton step on
+// the free coordinates would lower the cost by less than
+// model_decrease_tolerance of it — a test on the linear model that saves the
+// trial point Ceres' own function-tolerance test needs. The trust-region
+// radius carries over from round to round and frame to frame (×2, at most
+// initial_trust_region_radius): starting every frame Gauss–Newton-like
+// cost 2–4 rejected trial points wherever the problem needs damping.
+//
+// Cost per warm frame on the generated face (26.6k tets, 39 muscles, see
+// physeme-bench-invert): ~2–3 LM steps; with kExact each accepted step costs
+// a sensitivity solve (≈ 2–3 factorizations' worth: the exact stiffness,
+// unit-activation forces, K_FJ, factor, blocked solve), each trial point an
+// equilibrium solve (~2–3 Newton or chord iterations).
 //
 // Frames warm-start from the previous good frame's (a, θ, x). A frame that
 // fails (status other than kConverged) is reported and leaves the state
@@ -107,9 +126,20 @@ struct InverseOptions {
   // (1e-3 of a noise-level cost is far below the noise; costs one LM
   // iteration to detect, without a Jacobian evaluation).
   double function_tolerance = 1e-3;
+  // Also stop when, at an accepted iterate, the Gauss-Newton step on the
+  // coordinates not held on a bound would lower the cost by at most this
+  // fraction (tested on the linear model, so it costs no trial point). The
+  // cost is noise-level at the solution: 5e-3 of it moves the marker RMS by
+  // 0.25 %. 0 = only Ceres' tests.
+  double model_decrease_tolerance = 5e-3;
   double gradient_tolerance = 1e-10;
   double parameter_tolerance = 1e-8;
-  double initial_trust_region_radius = 1e4;  // Large = start near Gauss–Newton.
+  // LM radius after Reset, and the cap of the radius carried from round to
+  // round and frame to frame. Large = start near Gauss–Newton.
+  double initial_trust_region_radius = 1e4;
+  // Hold the coordinates the KKT conditions put on their bounds constant, in
+  // rounds (see the opening comment). false = Ceres' clipped steps only.
+  bool bound_active_set = true;
   JacobianPolicy jacobian_policy = JacobianPolicy::kExact;
   // Start each trial equilibrium at the first-order prediction
   // x_c + (dx/dq)(q − q_c) from the last accepted iterate c (the sensitivities
@@ -117,7 +147,7 @@ struct InverseOptions {
   bool predict_equilibrium = true;
   // kReuseAcrossFrames only (see there).
   int max_jacobian_age_frames = 4;
-  int refresh_after_lm_iterations = 3;
+  int refresh_after_lm_iterations = 2;  // LM steps (FrameResult::lm_iterations).
   // Newton for the equilibria. The default uses PCG preconditioned by the
   // cached factorization (the sensitivity one at the current iterate), and
   // does not count indefinite tets in the sensitivity solves
@@ -152,7 +182,7 @@ struct FrameResult {
   double marker_rms_mm = 0.0;          // sqrt(mean over visible of |m − m̂|²) (3-D error).
   double marker_max_mm = 0.0;          // max over visible of |m − m̂|.
   double cost = 0.0;                   // Final ½ Σ r², mm².
-  int lm_iterations = 0;
+  int lm_iterations = 0;               // Trust-region steps tried, over all active-set rounds.
   int newton_iterations = 0;           // Over every equilibrium solve of the frame.
   int equilibrium_solves = 0;
   int sensitivity_solves = 0;          // Factorization + blocked solve each.

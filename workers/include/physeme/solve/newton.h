@@ -9,7 +9,9 @@
 // K p = f, and backtracks along p until the Armijo condition on E holds
 // (E(x + αp) ≤ E(x) − c α fᵀp); when |ΔE| is at round-off level (below
 // 1e-12 Σ_tets|E_t|) a step that lowers ‖f‖ is accepted instead.
-// Convergence: ‖f_F‖₂ ≤ max(absolute_tolerance, relative_tolerance·‖f_F(x₀)‖₂).
+// Convergence: ‖f_F‖₂ ≤ max(absolute_tolerance, relative_tolerance·‖f_F(x₀)‖₂),
+// or (step_tolerance > 0) a full step that moved no free node by more than
+// step_tolerance.
 //
 // Linear solver: kCholesky factors K at every iteration (CHOLMOD, symbolic
 // analysis once). kPcgWithPreviousFactor runs preconditioned CG with the most
@@ -91,6 +93,12 @@ struct NewtonOptions {
   // (default) = off. Counted in NewtonSummary::iterations and
   // chord_iterations. InverseOptions::DefaultNewton uses 0.5.
   double chord_contraction = 0.0;
+  // Also converged once an accepted full step (α = 1, chord or Newton) moved
+  // no free node by more than this, m: Newton and chord iterations contract,
+  // so the remaining error is at most about that step. 0 (default) = off.
+  // (On the generated face's inverse, 1e-7 and 1e-6 m saved no iteration:
+  // the force tolerance is met first, so the inverse leaves it off.)
+  double step_tolerance = 0.0;
 
   bool IsValid(std::string* why) const;
 };
