@@ -15,12 +15,12 @@ from physeme.worker.process import WorkerProcess
 
 @pytest.fixture(scope="session")
 def small_face_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The generated face at its coarsest (~22k tets), built once per run."""
+    """The generated face at ~22k tets (the contact thresholds were set on it), built once."""
     from physeme.model.generate import generate_face
     from physeme.settings import find_executable
 
     root = tmp_path_factory.mktemp("small-face")
-    generate_face(root / "spec", target_tets=6000, seed=1)
+    generate_face(root / "spec", target_tets=22000, seed=1)
     subprocess.run(
         [
             str(find_executable("physeme-model")),
@@ -28,7 +28,7 @@ def small_face_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
             str(root / "spec"),
             str(root / "bundle"),
             "--tets",
-            "6000",
+            "22000",
         ],
         check=True,
         capture_output=True,

@@ -227,6 +227,7 @@ RigidMesh::RigidMesh(std::string name, Eigen::Matrix<double, Eigen::Dynamic, 3> 
   edge_normals_.resize(nt);
   edge_boundary_.resize(nt);
   vertex_boundary_.assign(nv, 0);
+  vertex_area_.assign(nv, 0.0);
   std::map<std::pair<int, int>, std::vector<std::pair<int, int>>> edges;  // (lo, hi) → (tri, edge)
   for (int t = 0; t < nt; ++t) {
     for (int k = 0; k < 3; ++k)
@@ -240,6 +241,7 @@ RigidMesh::RigidMesh(std::string name, Eigen::Matrix<double, Eigen::Dynamic, 3> 
     if (!(u.norm() > 0.0))
       throw std::invalid_argument(what + ": triangle " + std::to_string(t) + " is degenerate");
     face_normals_[t] = u.normalized();
+    for (int k = 0; k < 3; ++k) vertex_area_[triangles_(t, k)] += u.norm() / 6.0;
     for (int k = 0; k < 3; ++k) {
       const int i = triangles_(t, k), j = triangles_(t, (k + 1) % 3), l = triangles_(t, (k + 2) % 3);
       const Eigen::Vector3d e1 = (vertices_.row(j) - vertices_.row(i)).normalized();
@@ -593,6 +595,9 @@ ContactEvaluation SurfaceContact::Evaluate(const mesh::NodeMatrix& x, mesh::Node
     box.max().array() += options_.max_depth;
     for (int v : vertices_) {
       if (mesh_.role(v) != mesh::NodeRole::kFree) continue;
+      if (obstacle.ignored_nodes &&
+          std::binary_search(obstacle.ignored_nodes->begin(), obstacle.ignored_nodes->end(), v))
+        continue;
       const Eigen::Vector3d y = inverse * Eigen::Vector3d(x.row(v).transpose());
       if (!box.contains(y)) continue;
       const RigidMesh::Distance d = rigid.SignedDistance(y);
@@ -614,8 +619,90 @@ ContactEvaluation SurfaceContact::Evaluate(const mesh::NodeMatrix& x, mesh::Node
         hessian->push_back(block);
       }
     }
+    if (obstacle.vertices_against_surface) EvaluateObjectVertices(obstacle, x, gradient, hessian, project, &out);
   }
   return out;
+}
+
+void SurfaceContact::EvaluateObjectVertices(const Obstacle& obstacle, const mesh::NodeMatrix& x,
+                                            mesh::NodeMatrix* gradient,
+                                            std::vector<HessianBlock>* hessian, bool project,
+                                            ContactEvaluation* out) const {
+  const RigidMesh& rigid = *obstacle.mesh;
+  const double reach = options_.max_depth;
+  // The object's vertices in the model frame and their box.
+  const int nv = static_cast<int>(rigid.vertices().rows());
+  std::vector<Eigen::Vector3d> y(nv);
+  Eigen::AlignedBox3d object_box;
+  for (int i = 0; i < nv; ++i) {
+    y[i] = obstacle.pose * Eigen::Vector3d(rigid.vertices().row(i).transpose());
+    object_box.extend(y[i]);
+  }
+  object_box.min().array() -= reach;
+  object_box.max().array() += reach;
+  // Surface triangles near the object with a free node (the others cannot move).
+  std::vector<int> near;
+  std::vector<Eigen::AlignedBox3d> boxes;
+  for (int t = 0; t < triangles_.rows(); ++t) {
+    bool moves = false;
+    Eigen::AlignedBox3d box;
+    for (int k = 0; k < 3; ++k) {
+      box.extend(Eigen::Vector3d(x.row(triangles_(t, k)).transpose()));
+      moves = moves || mesh_.role(triangles_(t, k)) == mesh::NodeRole::kFree;
+    }
+    if (!moves || !box.intersects(object_box)) continue;
+    near.push_back(t);
+    boxes.push_back(box);
+  }
+  if (near.empty()) return;
+  std::vector<Eigen::Vector3d> face_normal, vertex_normal;
+  Normals(x, &face_normal, &vertex_normal);
+  const double k = options_.stiffness;
+  for (int i = 0; i < nv; ++i) {
+    const Eigen::Vector3d& p = y[i];
+    double best = std::numeric_limits<double>::infinity();
+    int best_t = -1, best_region = 0;
+    Eigen::Vector3d best_point = Eigen::Vector3d::Zero();
+    for (size_t n = 0; n < near.size(); ++n) {
+      if (boxes[n].exteriorDistance(p) > reach) continue;
+      const int t = near[n];
+      int region = 0;
+      const Eigen::Vector3d c = ClosestOnTriangle(p, x.row(triangles_(t, 0)).transpose(),
+                                                  x.row(triangles_(t, 1)).transpose(),
+                                                  x.row(triangles_(t, 2)).transpose(), &region);
+      const double r2 = (p - c).squaredNorm();
+      const bool tie = std::isfinite(best) && std::abs(r2 - best) <= 1e-12 * best;
+      if ((r2 < best && !tie) || (tie && region == 0 && best_region != 0)) {
+        best = r2;
+        best_t = t;
+        best_region = region;
+        best_point = c;
+      }
+    }
+    if (best_t < 0 || !(best < reach * reach) || best == 0.0) continue;
+    if ((p - best_point).dot(PseudoNormal(best_t, best_region, face_normal, vertex_normal)) >= 0.0)
+      continue;
+    const std::array<int, 3> nodes{triangles_(best_t, 0), triangles_(best_t, 1), triangles_(best_t, 2)};
+    // The exact point–triangle term with the point fixed: its triangle block.
+    const PointTriangleTerm term =
+        FeaturePenalty(p, x.row(nodes[0]).transpose(), x.row(nodes[1]).transpose(),
+                       x.row(nodes[2]).transpose(), best_region, k * rigid.vertex_area(i), false);
+    if (!term.active) continue;
+    out->energy += term.energy;
+    out->active += 1;
+    out->object_vertex_active += 1;
+    out->max_penetration = std::max(out->max_penetration, term.penetration);
+    if (gradient)
+      for (int j = 0; j < 3; ++j) gradient->row(nodes[j]) += term.gradient.segment<3>(3 + 3 * j).transpose();
+    if (hessian) {
+      const Eigen::Matrix<double, 9, 9> h = term.hessian.bottomRightCorner<9, 9>();
+      HessianBlock block;
+      block.nodes = {nodes[0], nodes[1], nodes[2], 0};
+      block.count = 3;
+      block.h.topLeftCorner<9, 9>() = project ? ProjectPsd<9>(h) : h;
+      hessian->push_back(block);
+    }
+  }
 }
 
 }  // namespace physeme::contact

@@ -33,6 +33,17 @@
 // shallower than max_depth. A rigid mesh lives in its own frame and is placed
 // by a pose (model_from_object).
 //
+// Rigid vertices against the deformable surface (both directions, so an
+// object finer than the flesh's surface mesh, e.g. an 8 mm ball between
+// 5–10 mm skin triangles, cannot slip between the skin vertices): each
+// vertex y of an obstacle with `vertices_against_surface` penetrates the
+// flesh by p = its distance to the closest feature of the surface triangles
+// within max_depth of it, when it lies behind that feature (pseudo-normal at
+// the current shape, as for self contact). Its energy is k · A_y · p³ / 3
+// with A_y the rigid vertex's area (a third of its triangles'); only the
+// triangle's three nodes move (the 9 × 9 block of the point–triangle term,
+// projected on its non-negative eigenvalues when asked).
+//
 // User errors (bad indices, non-finite vertices, invalid options) throw
 // std::invalid_argument. SurfaceContact is not thread-safe.
 #pragma once
@@ -121,6 +132,8 @@ class RigidMesh {
   Distance SignedDistance(const Eigen::Vector3d& y) const;
   // Axis-aligned box of the vertices (object frame).
   const Eigen::AlignedBox3d& box() const { return box_; }
+  // A third of the area of the triangles around vertex i, m².
+  double vertex_area(int i) const { return vertex_area_[i]; }
 
  private:
   std::string name_;
@@ -130,6 +143,7 @@ class RigidMesh {
   std::vector<std::array<Eigen::Vector3d, 3>> edge_normals_;  // Per triangle edge (ab, bc, ca).
   std::vector<std::array<bool, 3>> edge_boundary_;
   std::vector<char> vertex_boundary_;
+  std::vector<double> vertex_area_;
   Eigen::AlignedBox3d box_;
   bool closed_ = true;
 };
@@ -143,6 +157,11 @@ RigidMesh ReadObj(const std::string& path, double scale = 1.0);
 struct Obstacle {
   const RigidMesh* mesh = nullptr;
   Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();  // model_from_object
+  // Also the mesh's own vertices against the deformable surface's triangles
+  // (off for the derived teeth, which copy the lips' back surface).
+  bool vertices_against_surface = true;
+  // Surface nodes (sorted) that never touch this mesh (e.g. inside it at rest); may be null.
+  const std::vector<int>* ignored_nodes = nullptr;
 };
 
 // One Hessian contribution: up to 4 nodes, the 3·count × 3·count block.
@@ -156,6 +175,7 @@ struct ContactEvaluation {
   double energy = 0.0;           // J
   int active = 0;                // Terms with p > 0.
   double max_penetration = 0.0;  // m
+  int object_vertex_active = 0;  // Of `active`: rigid vertices inside the flesh.
 };
 
 class SurfaceContact {
@@ -181,6 +201,10 @@ class SurfaceContact {
 
  private:
   std::vector<std::pair<int, int>> RawCandidates(const mesh::NodeMatrix& x) const;
+  // The obstacle's vertices against the surface triangles (adds to *out).
+  void EvaluateObjectVertices(const Obstacle& obstacle, const mesh::NodeMatrix& x,
+                              mesh::NodeMatrix* gradient, std::vector<HessianBlock>* hessian,
+                              bool project, ContactEvaluation* out) const;
   // Unit face normals and angle-weighted vertex normals at x.
   void Normals(const mesh::NodeMatrix& x, std::vector<Eigen::Vector3d>* face,
                std::vector<Eigen::Vector3d>* vertex) const;

@@ -238,6 +238,83 @@ TEST(SurfaceContact, RigidObjectPushesSurfaceVertices) {
   EXPECT_NEAR(g.col(0).sum(), 0.0, 1e-9 * g.norm());
 }
 
+// A 1 mm octahedron (radius), closed, outward.
+RigidMesh Octahedron(double r) {
+  Eigen::Matrix<double, Eigen::Dynamic, 3> v(6, 3);
+  v << r, 0, 0, -r, 0, 0, 0, r, 0, 0, -r, 0, 0, 0, r, 0, 0, -r;
+  Eigen::Matrix<int, Eigen::Dynamic, 3> t(8, 3);
+  t << 0, 2, 4, 2, 1, 4, 1, 3, 4, 3, 0, 4, 2, 0, 5, 1, 2, 5, 3, 1, 5, 0, 3, 5;
+  return RigidMesh("octahedron", v, t);
+}
+
+TEST(SurfaceContact, ObjectSmallerThanTheTrianglesCannotSlipBetweenVertices) {
+  // The upper block's top (z = 9 mm) has vertices every 3.3 mm; a 1 mm
+  // octahedron over the middle of a cell, its tip 0.4 mm deep, holds no
+  // surface vertex: only its own vertex against the surface sees it.
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  ContactOptions options;
+  options.self_contact = false;
+  SurfaceContact contact(mesh, mesh.surface_triangles(), options);
+  const RigidMesh tip = Octahedron(0.001);
+  Obstacle o;
+  o.mesh = &tip;
+  o.pose.translation() = Eigen::Vector3d(0.0051, 0.0048, 0.009 + 0.001 - 0.0004);
+  o.vertices_against_surface = false;
+  contact.SetObstacles({o});
+  mesh::NodeMatrix x = mesh.rest_positions();
+  contact.UpdateCandidates(x);
+  EXPECT_EQ(contact.Evaluate(x, nullptr, nullptr).active, 0);  // Vertices only: it slips in.
+  o.vertices_against_surface = true;
+  contact.SetObstacles({o});
+  // A wobble, so the nodes are off their grid.
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> noise(-4e-5, 4e-5);
+  for (int i = 0; i < x.rows(); ++i)
+    for (int c = 0; c < 3; ++c) x(i, c) += noise(rng);
+  mesh::NodeMatrix g = mesh::NodeMatrix::Zero(x.rows(), 3);
+  std::vector<HessianBlock> blocks;
+  const ContactEvaluation e = contact.Evaluate(x, &g, &blocks, /*project=*/false);
+  ASSERT_EQ(e.active, 1);
+  EXPECT_EQ(e.object_vertex_active, 1);
+  EXPECT_NEAR(e.max_penetration, 4e-4, 1e-4);
+  // The touched triangle is pushed down: its energy falls as its nodes descend.
+  EXPECT_GT(g.col(2).sum(), 0.0);
+  ASSERT_EQ(blocks.size(), 1u);
+  ASSERT_EQ(blocks[0].count, 3);
+  // Gradient and (exact) Hessian against finite differences.
+  const double h = 1e-9;
+  double worst_g = 0.0, worst_h = 0.0, scale_h = blocks[0].h.norm();
+  for (int i = 0; i < x.rows(); ++i)
+    for (int c = 0; c < 3; ++c) {
+      mesh::NodeMatrix xp = x, xm = x;
+      xp(i, c) += h;
+      xm(i, c) -= h;
+      const double fd = (contact.Evaluate(xp, nullptr, nullptr).energy -
+                         contact.Evaluate(xm, nullptr, nullptr).energy) / (2 * h);
+      worst_g = std::max(worst_g, std::abs(fd - g(i, c)));
+    }
+  for (int a = 0; a < 3; ++a)
+    for (int c = 0; c < 3; ++c) {
+      mesh::NodeMatrix xp = x, xm = x, gp = mesh::NodeMatrix::Zero(x.rows(), 3), gm = gp;
+      xp(blocks[0].nodes[a], c) += h;
+      xm(blocks[0].nodes[a], c) -= h;
+      contact.Evaluate(xp, &gp, nullptr);
+      contact.Evaluate(xm, &gm, nullptr);
+      for (int b = 0; b < 3; ++b)
+        for (int d = 0; d < 3; ++d) {
+          const double fd = (gp(blocks[0].nodes[b], d) - gm(blocks[0].nodes[b], d)) / (2 * h);
+          worst_h = std::max(worst_h, std::abs(fd - blocks[0].h(3 * b + d, 3 * a + c)));
+        }
+    }
+  EXPECT_LT(worst_g, 1e-5 * g.norm());
+  EXPECT_LT(worst_h, 1e-4 * scale_h);
+  // Projected: PSD.
+  blocks.clear();
+  contact.Evaluate(x, nullptr, &blocks, /*project=*/true);
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> eig(blocks[0].h.topLeftCorner<9, 9>());
+  EXPECT_GE(eig.eigenvalues().minCoeff(), -1e-9 * eig.eigenvalues().maxCoeff());
+}
+
 TEST(ContactOptions, InvalidOptionsThrow) {
   const mesh::TetMesh mesh = TwoBlocks(0.001);
   ContactOptions bad;

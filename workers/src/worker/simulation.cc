@@ -4,6 +4,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <map>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -147,9 +148,15 @@ Eigen::Isometry3d JawTransform(const fem::JawFrame& frame, const Eigen::Vector3d
 
 // Rest-shape teeth when the bundle has none: a copy of the lips' back surface
 // (cavity triangles facing backward, against −slide_direction) set `gap`
-// behind it, turned to face the lips; each triangle goes with the maxilla or
-// the mandible, whichever interface node (fixed or jaw) is nearer its centre.
+// behind it, turned to face the lips, and closed into a solid slab
+// kTeethThickness deep (a second copy further back, joined along the
+// boundary), so that its signed distance is continuous everywhere: an open
+// sheet drops its penalty where a lip vertex's closest point reaches the
+// sheet's edge, which stalls the Newton line search when a lip is pushed
+// back onto the teeth. Each triangle goes with the maxilla or the mandible,
+// whichever interface node (fixed or jaw) is nearer its centre.
 // Returns {upper (fixed), lower (moves with the jaw)}; either may be empty.
+constexpr double kTeethThickness = 3e-3;  // m
 std::vector<std::unique_ptr<contact::RigidMesh>> DeriveTeeth(const v1::ModelBundle& bundle,
                                                              const mesh::TetMesh& mesh,
                                                              const fem::JawFrame& jaw, double gap) {
@@ -180,13 +187,48 @@ std::vector<std::unique_ptr<contact::RigidMesh>> DeriveTeeth(const v1::ModelBund
           index[tri(k)] = static_cast<int>(nodes.size());
           nodes.push_back(tri(k));
         }
-    Eigen::Matrix<double, Eigen::Dynamic, 3> v(nodes.size(), 3);
-    for (size_t i = 0; i < nodes.size(); ++i)
+    const int n = static_cast<int>(nodes.size());
+    // Front faces, reversed: facing the lips.
+    std::vector<Eigen::Vector3i> faces;
+    for (const auto& tri : parts[p]) faces.emplace_back(index[tri(0)], index[tri(2)], index[tri(1)]);
+    // Boundary edges (used once), in the front faces' direction.
+    std::map<std::pair<int, int>, int> uses;
+    for (const auto& f : faces)
+      for (int k = 0; k < 3; ++k) uses[{std::min(f(k), f((k + 1) % 3)), std::max(f(k), f((k + 1) % 3))}] += 1;
+    std::vector<std::pair<int, int>> boundary;
+    for (const auto& f : faces)
+      for (int k = 0; k < 3; ++k) {
+        const int i = f(k), j = f((k + 1) % 3);
+        if (uses[{std::min(i, j), std::max(i, j)}] == 1) boundary.emplace_back(i, j);
+      }
+    const size_t front = faces.size();
+    for (size_t t = 0; t < front; ++t)  // Back faces: facing away from the lips.
+      faces.emplace_back(faces[t](0) + n, faces[t](2) + n, faces[t](1) + n);
+    for (const auto& [i, j] : boundary) {  // Side walls.
+      faces.emplace_back(j, i, i + n);
+      faces.emplace_back(j, i + n, j + n);
+    }
+    Eigen::Matrix<double, Eigen::Dynamic, 3> v(2 * n, 3);
+    for (int i = 0; i < n; ++i) {
       v.row(i) = rest.row(nodes[i]) - gap * forward.transpose();
-    Eigen::Matrix<int, Eigen::Dynamic, 3> f(parts[p].size(), 3);
-    for (size_t i = 0; i < parts[p].size(); ++i)  // Reversed: facing the lips.
-      f.row(i) << index[parts[p][i](0)], index[parts[p][i](2)], index[parts[p][i](1)];
+      v.row(n + i) = rest.row(nodes[i]) - (gap + kTeethThickness) * forward.transpose();
+    }
+    Eigen::Matrix<int, Eigen::Dynamic, 3> f(faces.size(), 3);
+    for (size_t i = 0; i < faces.size(); ++i) f.row(i) = faces[i].transpose();
     out[p] = std::make_unique<contact::RigidMesh>(names[p], std::move(v), std::move(f));
+  }
+  return out;
+}
+
+// Surface nodes inside a rigid mesh at rest (pose identity): they never touch it.
+std::vector<int> InsideAtRest(const contact::RigidMesh& rigid, const mesh::TetMesh& mesh,
+                              const std::vector<int>& surface_nodes) {
+  std::vector<int> out;
+  for (int v : surface_nodes) {
+    const Eigen::Vector3d y = mesh.rest_positions().row(v).transpose();
+    if (rigid.box().exteriorDistance(y) > 0.0) continue;
+    const contact::RigidMesh::Distance d = rigid.SignedDistance(y);
+    if (d.valid && d.phi < 0.0) out.push_back(v);
   }
   return out;
 }
@@ -293,6 +335,7 @@ void RunDynamicForward(const inverse::FaceModel& model, const v1::ModelBundle& b
   const v1::ContactSettings& cs = forward.contact();
   std::vector<ObjectTrack> objects = ReadObjects(forward);
   std::vector<std::unique_ptr<contact::RigidMesh>> teeth;
+  std::vector<int> teeth_ignored[2];  // Surface nodes inside the teeth at rest.
   std::unique_ptr<contact::SurfaceContact> contact;
   if (with_contact) {
     contact::ContactOptions co;
@@ -305,9 +348,12 @@ void RunDynamicForward(const inverse::FaceModel& model, const v1::ModelBundle& b
     for (int k = 0; k < 3 * skin; ++k) surface(k / 3, k % 3) = bundle.skin_triangles(k);
     for (int k = 0; k < 3 * cavity; ++k) surface(skin + k / 3, k % 3) = bundle.cavity_triangles(k);
     contact = std::make_unique<contact::SurfaceContact>(mesh, surface, co);
-    if (cs.teeth())
+    if (cs.teeth()) {
       teeth = DeriveTeeth(bundle, mesh, model.assembler().jaw(),
                           cs.teeth_gap_m() > 0 ? cs.teeth_gap_m() : 3e-4);
+      for (int p = 0; p < 2; ++p)
+        if (teeth[p]) teeth_ignored[p] = InsideAtRest(*teeth[p], mesh, contact->vertices());
+    }
   }
   // Obstacles at frame position s (frame index, fractional) and jaw θ.
   auto place = [&](double s, const Eigen::Vector3d& theta) {
@@ -315,8 +361,9 @@ void RunDynamicForward(const inverse::FaceModel& model, const v1::ModelBundle& b
     std::vector<contact::Obstacle> obstacles;
     const Eigen::Isometry3d jaw = JawTransform(model.assembler().jaw(), theta);
     if (teeth.size() == 2) {
-      if (teeth[0]) obstacles.push_back({teeth[0].get(), Eigen::Isometry3d::Identity()});
-      if (teeth[1]) obstacles.push_back({teeth[1].get(), jaw});
+      // The derived teeth copy the lips' back surface: only the lips' vertices touch them.
+      if (teeth[0]) obstacles.push_back({teeth[0].get(), Eigen::Isometry3d::Identity(), false, &teeth_ignored[0]});
+      if (teeth[1]) obstacles.push_back({teeth[1].get(), jaw, false, &teeth_ignored[1]});
     }
     for (const ObjectTrack& o : objects)
       obstacles.push_back({o.mesh.get(), o.on_jaw ? jaw * o.At(s) : o.At(s)});

@@ -31,7 +31,10 @@ using Emit = std::function<void(v1::Envelope)>;
 // densities (0 → DynamicsSettings.default_density_kg_m3, else 1040 kg/m³)
 // and the contact surface (skin + cavity triangles). Teeth (contact.teeth)
 // are derived from the lips' back surface (see DeriveTeeth in the .cc), as
-// the bundle carries no teeth surfaces.
+// the bundle carries no teeth surfaces: a closed 3 mm slab 0.3 mm behind it,
+// touched by the flesh's vertices (not those inside it at rest); objects
+// touch the flesh both ways (its vertices against them, theirs against the
+// contact surface's triangles).
 void RunForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
                 const std::vector<int>& skin_nodes, const v1::Envelope& request,
                 const Emit& emit);

@@ -1,17 +1,34 @@
-"""Benchmark of dynamic against quasistatic forward simulation on a fast sentence.
+"""Benchmark of dynamic against quasistatic forward simulation on fast synthesized speech.
 
 What it measures, on one face model (a built bundle, or the generated face
 built on the fly):
 
-* a fast speech-like activation and jaw signal (phone targets every 60 ms,
-  smoothstep transitions, 100 Hz; see :func:`fast_sentence`) simulated
-  quasistatically, with backward Euler and with Newmark;
+* a fast sentence from the project's speech generator (:func:`speech_sentence`:
+  espeak-ng speaks it at a fast rate, so that its phones last ~60 ms; its
+  phone events become a timeline; Cohen–Massaro coarticulation of the phone
+  targets gives the muscle activations and jaw, at the benchmark's frame
+  rate), simulated quasistatically, with backward Euler and with Newmark;
 * per mode: RMS and peak jerk (third time derivative) and peak acceleration
   of the marker paths (finite differences at the frame rate), seconds per
-  frame, and the cost per frame as a multiple of one Cholesky factorization
-  (seconds per frame / mean seconds of one factorization of that run);
-* PNG frames of the face with and without a rigid object (a lollipop pressed
-  against the lips, contact on), and the deepest penetration left.
+  frame, factorizations per frame, the cost per frame as a multiple of one
+  Cholesky factorization (seconds per frame / mean seconds of one
+  factorization of that run) and the frames whose solve converged;
+* the same for the input itself (:func:`input_statistics`: the jerk of the
+  activation and jaw signals), so the quasistatic jerk can be read as the
+  input's: a quasistatic face follows every kink of its input at once;
+* an object scene: a lollipop (an 8 mm candy ball, :func:`lollipop`) held at
+  the lips (:func:`lips_centre`: on the midline where the lips meet, pressed
+  ``press_mm`` into them) while the face says the sentence, backward Euler with
+  contact on, and the same without the object: convergence, cost, deepest
+  penetration, and front/side PNG frames of both.
+
+Damping: the dynamic modes run with Rayleigh damping D = αM + βK at
+``--rayleigh-mass`` / ``--rayleigh-stiffness`` (defaults α = 80 /s, β = 0.02 s:
+the ArtiSynth face model's values, see :data:`FACE_RAYLEIGH`). A mode of
+angular frequency ω then has the damping ratio ζ(ω) = α/(2ω) + βω/2, whose
+minimum over ω is √(αβ): with αβ ≥ 1 no mode of the face is underdamped
+(√(80 · 0.02) = 1.26), so nothing rings, and the flesh lags its muscles by a
+few tens of milliseconds (β and α/ω²), which smooths the path.
 
 :func:`main` is a typer command (``physeme bench dynamics``): it prints a
 table and writes the numbers as JSON.
@@ -30,6 +47,8 @@ import numpy as np
 import numpy.typing as npt
 import typer
 
+from physeme.capture.generated import jaw_to_worker
+from physeme.errors import PhysemeError
 from physeme.model.bundle import ModelBundle, read_bundle
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker.forward import (
@@ -46,57 +65,84 @@ from physeme.worker.process import WorkerProcess
 
 FloatArray = npt.NDArray[np.float64]
 
-# Muscle groups of the generated face by name prefix, per articulatory gesture.
-_GESTURES: dict[str, dict[str, float]] = {
-    "closure": {"orbicularis_oris": 0.6, "mentalis": 0.3},
-    "round": {"orbicularis_oris": 0.45, "buccinator": 0.1},
-    "spread": {"risorius": 0.5, "zygomaticus_major": 0.35, "buccinator": 0.3},
-    "open": {"depressor_labii": 0.4, "depressor_anguli": 0.25, "platysma": 0.2},
-    "raise": {"levator_labii_superioris": 0.45, "zygomaticus_minor": 0.3},
-}
-# (gesture, jaw opening degrees) per phone class, cycled through the sentence.
-_PHONES: list[tuple[str, float]] = [
-    ("closure", 0.5),
-    ("open", 9.0),
-    ("spread", 4.0),
-    ("round", 3.0),
-    ("raise", 6.0),
-    ("closure", 0.5),
-    ("open", 11.0),
-    ("round", 2.5),
-    ("spread", 5.0),
-    ("open", 8.0),
-]
+FACE_RAYLEIGH: tuple[float, float] = (80.0, 0.02)
+"""(α 1/s, β s) of the face's Rayleigh damping in ArtiSynth's face model
+(``BadinJawTongueFaceTension``: particle damping 80, stiffness damping 0.02):
+every mode at least critically damped (√(αβ) ≥ 1)."""
+
+DEFAULT_TEXT = "Bob may wash the blue sheep"
+"""The benchmark's sentence: bilabial closures, rounding, spreading and jaw opening."""
+
+DEFAULT_RATE_WPM = 250
+"""espeak-ng's rate for the sentence, words per minute: the phones of :data:`DEFAULT_TEXT`
+then last 63 ms on average (median 58 ms; at espeak's usual 140 wpm about twice that)."""
+
+LEAD_S = 0.1
+"""Silence before and after the sentence, seconds (the face starts and ends at rest)."""
 
 
-def fast_sentence(
-    muscle_names: list[str], phones: int = 20, phone_s: float = 0.06, rate_hz: float = 100.0
-) -> tuple[FloatArray, FloatArray]:
-    """Activations (F × #muscles) and jaw (F × 3: rad, m, m) of a fast sentence.
+def speech_sentence(
+    muscle_names: list[str],
+    text: str = DEFAULT_TEXT,
+    rate_wpm: int = DEFAULT_RATE_WPM,
+    rate_hz: float = 100.0,
+) -> tuple[FloatArray, FloatArray, dict[str, Any]]:
+    """Activations (F × #muscles), jaw (F × 3: rad, m, m) and facts of a synthesized sentence.
 
-    Each phone holds a gesture target (muscle groups by name prefix, jaw
-    opening); consecutive targets blend with a smoothstep over the phone, so
-    a new target is reached every ``phone_s`` seconds. Starts and ends at rest.
+    espeak-ng speaks ``text`` at ``rate_wpm``; its phoneme events (with
+    :data:`LEAD_S` of silence either side) are the phone timeline; the
+    nominal Cohen–Massaro coarticulation (no repetition variation) of the
+    phone targets is sampled at ``rate_hz``. The columns follow
+    ``muscle_names`` (the generated face's muscles, in any order).
+
+    Raises:
+        PhysemeError: a model muscle has no articulatory target.
     """
-    targets = np.zeros((phones + 2, len(muscle_names)))
-    jaw_deg = np.zeros(phones + 2)
-    for p in range(phones):
-        gesture, opening = _PHONES[p % len(_PHONES)]
-        for prefix, level in _GESTURES[gesture].items():
-            for i, name in enumerate(muscle_names):
-                if name.startswith(prefix):
-                    targets[p + 1, i] = level
-        jaw_deg[p + 1] = opening
-    frames = round((phones + 1) * phone_s * rate_hz) + 1
-    t = np.arange(frames) / rate_hz
-    u = t / phone_s
-    k = np.minimum(np.floor(u).astype(int), phones)
-    s = u - k
-    w = s * s * (3 - 2 * s)
-    activations = targets[k] + w[:, None] * (targets[k + 1] - targets[k])
-    opening = jaw_deg[k] + w * (jaw_deg[k + 1] - jaw_deg[k])
-    jaw = np.column_stack([np.radians(opening), np.zeros(frames), np.zeros(frames)])
-    return np.clip(activations, 0.0, 1.0), jaw
+    from physeme.capture.speech.coarticulation import coarticulate, frame_times
+    from physeme.capture.speech.espeak import synthesize
+    from physeme.capture.speech.phonemes import timeline_from_events
+
+    synthesis = synthesize(text, rate_wpm=rate_wpm)
+    lead = round(LEAD_S * synthesis.rate_hz)
+    timeline = timeline_from_events(
+        synthesis.events,
+        len(synthesis.samples),
+        synthesis.rate_hz,
+        lead_samples=lead,
+        tail_samples=lead,
+    )
+    signals = coarticulate(timeline, frame_times(timeline.end_s, rate_hz))
+    column = {name: i for i, name in enumerate(signals.muscle_names)}
+    missing = [name for name in muscle_names if name not in column]
+    if missing:
+        raise PhysemeError(
+            f"the model's muscles {', '.join(missing[:5])} have no speech targets "
+            "(the benchmark's signal is for the generated face's muscles)"
+        )
+    activations = signals.activations[:, [column[name] for name in muscle_names]]
+    phones = [i.end_s - i.start_s for i in timeline.intervals if not i.phone.is_pause]
+    facts = {
+        "text": text,
+        "rate_wpm": rate_wpm,
+        "phones": [i.phone.value for i in timeline.intervals],
+        "phone_ms_mean": 1e3 * float(np.mean(phones)),
+        "phone_ms_median": 1e3 * float(np.median(phones)),
+        "duration_s": timeline.end_s,
+    }
+    return np.clip(activations, 0.0, 1.0), jaw_to_worker(signals.jaw), facts
+
+
+def input_statistics(activations: FloatArray, jaw: FloatArray, rate_hz: float) -> dict[str, float]:
+    """RMS and peak of the input's third derivative: activations (1/s³) and jaw opening (rad/s³)."""
+    dt = 1.0 / rate_hz
+    a = np.diff(activations, n=3, axis=0) / dt**3
+    j = np.diff(jaw[:, 0], n=3) / dt**3
+    return {
+        "activation_rms_jerk_per_s3": float(np.sqrt((a**2).mean())),
+        "activation_peak_jerk_per_s3": float(np.abs(a).max()),
+        "jaw_rms_jerk_rad_s3": float(np.sqrt((j**2).mean())),
+        "jaw_peak_jerk_rad_s3": float(np.abs(j).max()),
+    }
 
 
 def motion_statistics(markers_m: FloatArray, rate_hz: float) -> dict[str, float]:
@@ -124,6 +170,8 @@ def cost_statistics(result: ForwardResult) -> dict[str, float]:
         "seconds_per_factorization": per_factor,
         "cost_in_factorizations": per_frame / per_factor if per_factor > 0 else float("nan"),
         "failed_frames": result.failed_frames,
+        "converged_frames": sum(status == "converged" for status in result.status),
+        "frames": len(result.status),
     }
 
 
@@ -194,12 +242,44 @@ def lollipop(
     return ball, np.array(faces, dtype=np.int64)
 
 
-def mouth_front(model: ModelBundle) -> FloatArray:
-    """The most forward skin point near the mouth centre (x, y within 6 mm), metres."""
+def lips_centre(model: ModelBundle) -> FloatArray:
+    """Where the lips meet on the midline, on the skin (metres).
+
+    The skin nodes within 8 mm of the midline (x = 0; coarse faces have no
+    node on it) and 15 mm of the mouth (|y|); the most forward one above
+    y = 0 is the upper lip, below it the lower lip; the point returned is on
+    the midline halfway between them in height, at the most forward skin
+    depth found between them.
+    """
     nodes = model.nodes_m[np.unique(model.skin_triangles)]
-    near = nodes[(np.abs(nodes[:, 0]) < 0.006) & (np.abs(nodes[:, 1]) < 0.006)]
-    front: FloatArray = near[np.argmax(near[:, 2])]
-    return front
+    near = nodes[(np.abs(nodes[:, 0]) < 0.008) & (np.abs(nodes[:, 1]) < 0.015)]
+    upper, lower = near[near[:, 1] > 0], near[near[:, 1] <= 0]
+    if len(upper) == 0 or len(lower) == 0:
+        raise PhysemeError("no lips found near the midline (|x| < 8 mm, |y| < 15 mm)")
+    top, bottom = upper[np.argmax(upper[:, 2])], lower[np.argmax(lower[:, 2])]
+    between = near[(near[:, 1] > bottom[1]) & (near[:, 1] < top[1])]
+    z = float(between[:, 2].max()) if len(between) else 0.5 * (top[2] + bottom[2])
+    return np.array([0.0, 0.5 * (top[1] + bottom[1]), z])
+
+
+def held_ball_centre(model: ModelBundle, radius_m: float, press_m: float) -> FloatArray:
+    """Centre of a ball at :func:`lips_centre`, pressed ``press_m`` into the rest skin.
+
+    On the line through the lips' meeting point along +z, the centre whose
+    sphere holds the deepest rest skin node ``press_m`` inside (bisection).
+    """
+    skin = model.nodes_m[np.unique(model.skin_triangles)]
+    centre = lips_centre(model)
+
+    def depth(z: float) -> float:
+        c = np.array([centre[0], centre[1], z])
+        return float((radius_m - np.linalg.norm(skin - c, axis=1)).max())
+
+    lo, hi = centre[2], centre[2] + radius_m + 0.01  # depth(lo) ≥ radius > press ≥ depth(hi)
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if depth(mid) > press_m else (lo, mid)
+    return np.array([centre[0], centre[1], 0.5 * (lo + hi)])
 
 
 def render_frame(
@@ -260,103 +340,162 @@ def _build_generated_face(root: Path, tets: int) -> Path:
 
 
 def run_benchmark(
-    bundle: Path, out: Path, phones: int = 20, rate_hz: float = 100.0, substeps: int = 4
+    bundle: Path,
+    out: Path,
+    *,
+    text: str = DEFAULT_TEXT,
+    rate_wpm: int = DEFAULT_RATE_WPM,
+    rate_hz: float = 100.0,
+    substeps: int = 2,
+    rayleigh: tuple[float, float] = FACE_RAYLEIGH,
+    press_mm: float = 1.0,
+    modes: tuple[ForwardMode, ...] = tuple(ForwardMode),
+    object_scene: bool = True,
 ) -> dict[str, Any]:
-    """Runs the three modes and the object scene; writes PNGs into ``out``."""
+    """Runs ``modes`` on the sentence and the object scene; writes PNGs into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     model = read_bundle(bundle)
-    activations, jaw = fast_sentence(model.muscle_names, phones=phones, rate_hz=rate_hz)
+    activations, jaw, facts = speech_sentence(
+        model.muscle_names, text, rate_wpm=rate_wpm, rate_hz=rate_hz
+    )
+    # Every mode starts at the first frame's equilibrium, at rest (the
+    # sentence's lead silence holds the neutral face, whose target is not the
+    # unactivated rest shape): no start-up transient in the statistics.
+    dynamics = Dynamics(
+        substeps=substeps,
+        rayleigh_mass_per_s=rayleigh[0],
+        rayleigh_stiffness_s=rayleigh[1],
+        start_at_first_frame_equilibrium=True,
+    )
     report: dict[str, Any] = {
         "bundle": str(bundle),
         "frames": len(activations),
         "rate_hz": rate_hz,
-        "phone_ms": 60.0,
+        "sentence": facts,
         "substeps": substeps,
+        "rayleigh_mass_per_s": rayleigh[0],
+        "rayleigh_stiffness_s": rayleigh[1],
+        "min_damping_ratio": float(np.sqrt(rayleigh[0] * rayleigh[1])),
+        "input": input_statistics(activations, jaw, rate_hz),
         "modes": {},
     }
     with WorkerProcess() as worker:
         loaded = worker.request(pb.LoadModel(path=str(bundle))).model_loaded
         report["tets"] = loaded.tets
         report["nodes"] = loaded.nodes
-        results: dict[str, ForwardResult] = {}
-        for mode in ForwardMode:
+        for mode in modes:
             request = build_forward_request(
-                activations,
-                jaw,
-                mode=mode,
-                frame_rate_hz=rate_hz,
-                dynamics=Dynamics(substeps=substeps),
+                activations, jaw, mode=mode, frame_rate_hz=rate_hz, dynamics=dynamics
             )
             started = time.perf_counter()
             result = run_forward(worker, request, timeout_per_frame_s=600)
-            results[mode.value] = result
             entry = {**motion_statistics(result.markers_m, rate_hz), **cost_statistics(result)}
             entry["wall_seconds"] = time.perf_counter() - started
             report["modes"][mode.value] = entry
-        # The object scene: a lollipop pushed 4 mm into the lips and back, contact on.
-        front = mouth_front(model)
-        ball, triangles = lollipop()
-        frames = 24
-        depth = 0.004 * np.sin(np.linspace(0.0, np.pi, frames))
-        poses = np.stack([pose(front + np.array([0.0, 0.0, 0.008 + 0.0005 - d])) for d in depth])
-        candy = RigidObject(name="lollipop", vertices_m=ball, triangles=triangles, poses=poses)
-        rest_a = np.zeros((frames, len(model.muscle_names)))
-        rest_j = np.zeros((frames, 3))
-        scene: dict[str, Any] = {}
-        for label, objects in (("without_object", []), ("with_object", [candy])):
-            request = build_forward_request(
-                rest_a,
-                rest_j,
-                mode=ForwardMode.BACKWARD_EULER,
-                frame_rate_hz=rate_hz,
-                dynamics=Dynamics(substeps=substeps),
-                contact=Contact(),
-                objects=objects,
+        if object_scene:
+            report["object_scene"] = _object_scene(
+                worker, model, out, activations, jaw, rate_hz, dynamics, press_mm * 1e-3
             )
-            result = run_forward(worker, request, timeout_per_frame_s=600)
-            peak = frames // 2
-            png = render_frame(
-                out / f"lollipop_{label}.png",
-                model,
-                result,
-                peak,
-                candy if objects else None,
-                f"{label.replace('_', ' ')}, frame {peak}",
-            )
-            lips = np.linalg.norm(result.skin_m[peak] - result.skin_m[0], axis=1).max()
-            scene[label] = {
-                "png": str(png),
-                "max_penetration_mm": float(result.max_penetration_m.max() * 1e3),
-                "max_skin_displacement_mm": float(lips * 1e3),
-                "failed_frames": result.failed_frames,
-                **cost_statistics(result),
-            }
-        report["object_scene"] = scene
     return report
+
+
+def _object_scene(
+    worker: WorkerProcess,
+    model: ModelBundle,
+    out: Path,
+    activations: FloatArray,
+    jaw: FloatArray,
+    rate_hz: float,
+    dynamics: Dynamics,
+    press_m: float,
+) -> dict[str, Any]:
+    """The sentence with and without a lollipop held at the lips (backward Euler, contact)."""
+    ball, triangles = lollipop()
+    radius = float(np.linalg.norm(ball, axis=1).max())
+    held = held_ball_centre(model, radius, press_m)
+    frames = len(activations)
+    # In from 1 mm off the lips over the lead silence, then held still.
+    approach = max(1, round(LEAD_S * rate_hz))
+    gap = np.clip(1.0 - np.arange(frames) / approach, 0.0, 1.0) * (press_m + 0.001)
+    poses = np.stack([pose(held + np.array([0.0, 0.0, g])) for g in gap])
+    candy = RigidObject(name="lollipop", vertices_m=ball, triangles=triangles, poses=poses)
+    shown = int(np.argmax(jaw[:, 0]))  # The widest jaw opening.
+    scene: dict[str, Any] = {
+        "ball_centre_mm": (held * 1e3).round(2).tolist(),
+        "ball_radius_mm": radius * 1e3,
+        "press_mm": press_m * 1e3,
+        "shown_frame": shown,
+    }
+    # From the rest shape: the quasistatic load steps to the first frame with
+    # self contact and teeth on can stall, and the scene measures convergence
+    # and penetration, not smoothness.
+    from_rest = dynamics.model_copy(update={"start_at_first_frame_equilibrium": False})
+    for label, objects in (("without_object", []), ("with_object", [candy])):
+        request = build_forward_request(
+            activations,
+            jaw,
+            mode=ForwardMode.BACKWARD_EULER,
+            frame_rate_hz=rate_hz,
+            dynamics=from_rest,
+            contact=Contact(),
+            objects=objects,
+        )
+        started = time.perf_counter()
+        result = run_forward(worker, request, timeout_per_frame_s=600)
+        png = render_frame(
+            out / f"lollipop_{label}.png",
+            model,
+            result,
+            shown,
+            candy if objects else None,
+            f"{label.replace('_', ' ')}, frame {shown} (widest jaw opening)",
+        )
+        moved = np.linalg.norm(result.skin_m[shown] - result.skin_m[0], axis=1).max()
+        scene[label] = {
+            "png": str(png),
+            "max_penetration_mm": float(result.max_penetration_m.max() * 1e3),
+            "max_skin_displacement_mm": float(moved * 1e3),
+            "max_active_contacts": int(result.active_contacts.max()),
+            "wall_seconds": time.perf_counter() - started,
+            **cost_statistics(result),
+        }
+    return scene
 
 
 def print_table(report: dict[str, Any]) -> None:
     """The benchmark's numbers as a plain-text table."""
+    sentence = report["sentence"]
     print(
-        f"{report['frames']} frames at {report['rate_hz']:g} Hz (phones 60 ms), "
-        f"{report['tets']} tets, {report['substeps']} substeps per frame"
+        f"'{sentence['text']}' at {sentence['rate_wpm']} wpm: phones {sentence['phone_ms_mean']:.0f} ms"
+        f" (median {sentence['phone_ms_median']:.0f}), {report['frames']} frames at "
+        f"{report['rate_hz']:g} Hz, {report['tets']} tets, {report['substeps']} substeps per frame, "
+        f"Rayleigh α {report['rayleigh_mass_per_s']:g}/s β {report['rayleigh_stiffness_s']:g} s "
+        f"(min damping ratio {report['min_damping_ratio']:.2f})"
     )
     header = (
         f"{'mode':<16}{'peak acc m/s²':>15}{'rms jerk m/s³':>15}{'peak jerk m/s³':>16}"
-        f"{'s/frame':>10}{'× factor':>10}{'fact/frame':>12}"
+        f"{'fact/frame':>12}{'s/frame':>10}{'× factor':>10}{'converged':>11}"
     )
     print(header)
-    for mode, e in report["modes"].items():
+    rows = list(report["modes"].items()) + [
+        (label, e) for label, e in report.get("object_scene", {}).items() if isinstance(e, dict)
+    ]
+    for mode, e in rows:
+        motion = (
+            f"{e['peak_acceleration_m_s2']:>15.3f}{e['rms_jerk_m_s3']:>15.1f}{e['peak_jerk_m_s3']:>16.1f}"
+            if "rms_jerk_m_s3" in e
+            else f"{'':>46}"
+        )
         print(
-            f"{mode:<16}{e['peak_acceleration_m_s2']:>15.3f}{e['rms_jerk_m_s3']:>15.1f}"
-            f"{e['peak_jerk_m_s3']:>16.1f}{e['seconds_per_frame']:>10.3f}"
-            f"{e['cost_in_factorizations']:>10.1f}{e['factorizations_per_frame']:>12.1f}"
+            f"{mode:<16}{motion}{e['factorizations_per_frame']:>12.1f}{e['seconds_per_frame']:>10.3f}"
+            f"{e['cost_in_factorizations']:>10.1f}{e['converged_frames']:>6}/{e['frames']:<4}"
         )
     for label, e in report.get("object_scene", {}).items():
-        print(
-            f"{label:<16} max penetration {e['max_penetration_mm']:.3f} mm, skin moved "
-            f"{e['max_skin_displacement_mm']:.2f} mm, {e['png']}"
-        )
+        if isinstance(e, dict):
+            print(
+                f"{label:<16} max penetration {e['max_penetration_mm']:.3f} mm, skin moved "
+                f"{e['max_skin_displacement_mm']:.2f} mm, {e['png']}"
+            )
 
 
 def main(
@@ -369,17 +508,41 @@ def main(
     out: Annotated[Path, typer.Option(help="Folder for the PNG frames and dynamics.json.")] = Path(
         "bench-dynamics"
     ),
-    phones: Annotated[
-        int, typer.Option(min=3, help="Phones in the fast sentence (60 ms each).")
-    ] = 20,
+    text: Annotated[str, typer.Option(help="The sentence espeak-ng speaks.")] = DEFAULT_TEXT,
+    rate_wpm: Annotated[
+        int, typer.Option(min=80, max=450, help="Speaking rate (250 wpm: phones ~60 ms).")
+    ] = DEFAULT_RATE_WPM,
+    rate_hz: Annotated[float, typer.Option(min=10, help="Frame rate of the signals, Hz.")] = 100.0,
     substeps: Annotated[
         int, typer.Option(min=1, help="Time steps per frame of the dynamic modes.")
-    ] = 4,
+    ] = 2,
+    rayleigh_mass: Annotated[
+        float, typer.Option(min=0, help="α of the damping D = αM + βK, 1/s.")
+    ] = FACE_RAYLEIGH[0],
+    rayleigh_stiffness: Annotated[
+        float, typer.Option(min=0, help="β of the damping D = αM + βK, s.")
+    ] = FACE_RAYLEIGH[1],
+    press_mm: Annotated[
+        float, typer.Option(min=0, help="How far the lollipop is pressed into the lips, mm.")
+    ] = 1.0,
+    objects: Annotated[bool, typer.Option(help="Also run the lollipop scene.")] = True,
 ) -> None:
-    """Dynamic vs quasistatic forward simulation: jerk, peak acceleration, cost; object PNGs."""
+    """Dynamic vs quasistatic forward simulation of fast synthesized speech: peak
+    acceleration, RMS and peak jerk of the markers, factorizations and seconds per
+    frame, converged frames; the lollipop scene with PNG frames. Writes OUT/dynamics.json."""
     with tempfile.TemporaryDirectory() as tmp:
         path = bundle if bundle is not None else _build_generated_face(Path(tmp), tets)
-        report = run_benchmark(path, out, phones=phones, substeps=substeps)
+        report = run_benchmark(
+            path,
+            out,
+            text=text,
+            rate_wpm=rate_wpm,
+            rate_hz=rate_hz,
+            substeps=substeps,
+            rayleigh=(rayleigh_mass, rayleigh_stiffness),
+            press_mm=press_mm,
+            object_scene=objects,
+        )
     print_table(report)
     (out / "dynamics.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {out / 'dynamics.json'}")
