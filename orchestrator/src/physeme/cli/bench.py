@@ -12,6 +12,7 @@ from rich.table import Table
 
 from physeme.cli.common import OutputFormat, console, print_json
 from physeme.errors import PhysemeError
+from physeme.model import bench_build
 from physeme.settings import find_executable
 from physeme.worker import bench_dynamics
 
@@ -139,3 +140,4 @@ def fem_command(
 
 # `physeme bench dynamics`: dynamic vs quasistatic forward simulation on a fast sentence.
 app.command("dynamics")(bench_dynamics.main)
+app.command("model")(bench_build.main)

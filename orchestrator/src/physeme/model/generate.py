@@ -190,8 +190,8 @@ def build_surface(spacing_mm: float) -> Surface:
     # Planar vertices: grid nodes, then lower-lip copies of the slit nodes.
     grid_x, grid_y = np.meshgrid(xs, ys, indexing="xy")  # rows = y
     index = np.arange(grid_x.size).reshape(grid_x.shape)
-    px = list(grid_x.ravel())
-    py = list(grid_y.ravel())
+    px: list[float] = [float(v) for v in grid_x.ravel()]
+    py: list[float] = [float(v) for v in grid_y.ravel()]
     slit_columns = [i for i, x in enumerate(xs) if abs(x) < MOUTH_HALF_WIDTH - 1e-9]
     lower_copy: dict[int, int] = {}
     for i in slit_columns:
