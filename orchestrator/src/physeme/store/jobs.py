@@ -129,13 +129,18 @@ def get_job(session: Session, job_id: int, *, for_update: bool = False) -> Job:
     """The job with this id, or NotFoundError.
 
     Args:
-        for_update: Lock the row until the transaction ends (PostgreSQL ``FOR UPDATE``;
-            SQLite transactions already hold the database's write lock) and refresh the
-            object from it.
+        for_update: Lock the row until the transaction ends (PostgreSQL ``FOR NO KEY
+            UPDATE``; SQLite transactions already hold the database's write lock) and
+            refresh the object from it. Not ``FOR UPDATE``: that also blocks the key-share
+            locks that inserting a frame or shard row referencing the job takes, so a
+            cancel (job, then its shards) and a worker committing a frame (its shard,
+            then the frame's foreign key on the job) deadlocked.
     """
     statement = select(Job).where(Job.id == job_id)
     if for_update:
-        statement = statement.with_for_update().execution_options(populate_existing=True)
+        statement = statement.with_for_update(key_share=True).execution_options(
+            populate_existing=True
+        )
     job = session.scalars(statement).first()
     if job is None:
         raise NotFoundError(f"job {job_id} not found")
