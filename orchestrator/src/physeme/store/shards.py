@@ -269,7 +269,17 @@ def release_stale_shards(
 
 def cancel_shards(session: Session, job_id: int, *, reason: str = "job cancelled") -> int:
     """Cancels every shard of a job that is not finished yet; returns how many."""
-    open_shards = list_shards(session, job_id, states=(ShardState.PENDING, ShardState.RUNNING))
+    # Locked (in id order) and re-read: a worker may be committing a frame of one of
+    # them right now; its transaction finishes first and the version read is current.
+    statement = (
+        select(Shard)
+        .where(Shard.job_id == job_id)
+        .where(Shard.state.in_([ShardState.PENDING, ShardState.RUNNING]))
+        .order_by(Shard.id)
+        .with_for_update()
+        .execution_options(populate_existing=True)
+    )
+    open_shards = list(session.scalars(statement))
     for shard in open_shards:
         transition_shard(shard, ShardState.CANCELLED, reason=reason)
     session.flush()
