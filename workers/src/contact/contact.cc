@@ -129,6 +129,25 @@ struct CellHash {
   }
 };
 
+// The closest of the candidate triangle features offered to it. Ties (a point
+// over an edge between coplanar faces) go to the face (region 0).
+struct ClosestFeature {
+  double distance2 = std::numeric_limits<double>::infinity();
+  int triangle = -1;
+  int region = 0;  // ClosestOnTriangle's region.
+  Eigen::Vector3d point = Eigen::Vector3d::Zero();
+
+  void Offer(int t, const Eigen::Vector3d& c, int r, double r2) {
+    const bool tie = std::isfinite(distance2) && std::abs(r2 - distance2) <= 1e-12 * distance2;
+    if ((r2 < distance2 && !tie) || (tie && r == 0 && region != 0)) {
+      distance2 = r2;
+      triangle = t;
+      region = r;
+      point = c;
+    }
+  }
+};
+
 }  // namespace
 
 bool ContactOptions::IsValid(std::string* why) const {
@@ -271,24 +290,16 @@ RigidMesh::RigidMesh(std::string name, Eigen::Matrix<double, Eigen::Dynamic, 3> 
 
 RigidMesh::Distance RigidMesh::SignedDistance(const Eigen::Vector3d& y) const {
   Distance out;
-  double best = std::numeric_limits<double>::infinity();
-  int best_t = -1, best_region = 0;
-  Eigen::Vector3d best_point = Eigen::Vector3d::Zero();
+  ClosestFeature closest;
   for (int t = 0; t < triangles_.rows(); ++t) {
     int region = 0;
     const Eigen::Vector3d c = ClosestOnTriangle(y, vertices_.row(triangles_(t, 0)).transpose(),
                                                 vertices_.row(triangles_(t, 1)).transpose(),
                                                 vertices_.row(triangles_(t, 2)).transpose(), &region);
-    const double r2 = (y - c).squaredNorm();
-    // Ties (a point over an edge between coplanar faces) go to the face.
-    const bool tie = std::isfinite(best) && std::abs(r2 - best) <= 1e-12 * best;
-    if ((r2 < best && !tie) || (tie && region == 0 && best_region != 0)) {
-      best = r2;
-      best_t = t;
-      best_region = region;
-      best_point = c;
-    }
+    closest.Offer(t, c, region, (y - c).squaredNorm());
   }
+  const int best_t = closest.triangle, best_region = closest.region;
+  const Eigen::Vector3d best_point = closest.point;
   Eigen::Vector3d normal;
   bool boundary = false;
   Eigen::Vector3d edge_direction = Eigen::Vector3d::Zero();
@@ -545,24 +556,18 @@ ContactEvaluation SurfaceContact::Evaluate(const mesh::NodeMatrix& x, mesh::Node
     size_t end = begin;
     while (end < candidates_.size() && candidates_[end].first == v) ++end;
     const Eigen::Vector3d p = x.row(v).transpose();
-    double best = std::numeric_limits<double>::infinity();
-    int best_t = -1, best_region = 0;
-    Eigen::Vector3d best_point = Eigen::Vector3d::Zero();
+    ClosestFeature closest;
     for (size_t i = begin; i < end; ++i) {
       const int t = candidates_[i].second;
       int region = 0;
       const Eigen::Vector3d c = ClosestOnTriangle(p, x.row(triangles_(t, 0)).transpose(),
                                                   x.row(triangles_(t, 1)).transpose(),
                                                   x.row(triangles_(t, 2)).transpose(), &region);
-      const double r2 = (p - c).squaredNorm();
-      const bool tie = std::isfinite(best) && std::abs(r2 - best) <= 1e-12 * best;
-      if ((r2 < best && !tie) || (tie && region == 0 && best_region != 0)) {
-        best = r2;
-        best_t = t;
-        best_region = region;
-        best_point = c;
-      }
+      closest.Offer(t, c, region, (p - c).squaredNorm());
     }
+    const double best = closest.distance2;
+    const int best_t = closest.triangle, best_region = closest.region;
+    const Eigen::Vector3d best_point = closest.point;
     begin = end;
     if (best_t < 0 || !(best < options_.max_depth * options_.max_depth) || best == 0.0) continue;
     if ((p - best_point).dot(PseudoNormal(best_t, best_region, face_normal, vertex_normal)) >= 0.0)
@@ -660,9 +665,7 @@ void SurfaceContact::EvaluateObjectVertices(const Obstacle& obstacle, const mesh
   const double k = options_.stiffness;
   for (int i = 0; i < nv; ++i) {
     const Eigen::Vector3d& p = y[i];
-    double best = std::numeric_limits<double>::infinity();
-    int best_t = -1, best_region = 0;
-    Eigen::Vector3d best_point = Eigen::Vector3d::Zero();
+    ClosestFeature closest;
     for (size_t n = 0; n < near.size(); ++n) {
       if (boxes[n].exteriorDistance(p) > reach) continue;
       const int t = near[n];
@@ -670,15 +673,11 @@ void SurfaceContact::EvaluateObjectVertices(const Obstacle& obstacle, const mesh
       const Eigen::Vector3d c = ClosestOnTriangle(p, x.row(triangles_(t, 0)).transpose(),
                                                   x.row(triangles_(t, 1)).transpose(),
                                                   x.row(triangles_(t, 2)).transpose(), &region);
-      const double r2 = (p - c).squaredNorm();
-      const bool tie = std::isfinite(best) && std::abs(r2 - best) <= 1e-12 * best;
-      if ((r2 < best && !tie) || (tie && region == 0 && best_region != 0)) {
-        best = r2;
-        best_t = t;
-        best_region = region;
-        best_point = c;
-      }
+      closest.Offer(t, c, region, (p - c).squaredNorm());
     }
+    const double best = closest.distance2;
+    const int best_t = closest.triangle, best_region = closest.region;
+    const Eigen::Vector3d best_point = closest.point;
     if (best_t < 0 || !(best < reach * reach) || best == 0.0) continue;
     if ((p - best_point).dot(PseudoNormal(best_t, best_region, face_normal, vertex_normal)) >= 0.0)
       continue;
