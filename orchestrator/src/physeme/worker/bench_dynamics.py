@@ -23,12 +23,15 @@ built on the fly):
   penetration, and front/side PNG frames of both.
 
 Damping: the dynamic modes run with Rayleigh damping D = αM + βK at
-``--rayleigh-mass`` / ``--rayleigh-stiffness`` (defaults α = 80 /s, β = 0.02 s:
-the ArtiSynth face model's values, see :data:`FACE_RAYLEIGH`). A mode of
-angular frequency ω then has the damping ratio ζ(ω) = α/(2ω) + βω/2, whose
-minimum over ω is √(αβ): with αβ ≥ 1 no mode of the face is underdamped
-(√(80 · 0.02) = 1.26), so nothing rings, and the flesh lags its muscles by a
-few tens of milliseconds (β and α/ω²), which smooths the path.
+``--rayleigh-mass`` / ``--rayleigh-stiffness`` (defaults α = 10 /s, β = 0.002 s,
+the worker's own, see :data:`BENCH_RAYLEIGH`). A mode of angular frequency ω
+has the damping ratio ζ(ω) = α/(2ω) + βω/2: its minimum √(αβ) = 0.14 is at
+ω = √(α/β) ≈ 71 rad/s (11 Hz), so modes near there ring for a few periods. ArtiSynth's face
+model (``BadinJawTongueFaceTension``) uses α 80, β 0.02 (every mode at least
+critically damped); measured on this sentence it is worse, not smoother: the
+heavy stiffness damping makes each step's Newton hard (about 100 factorizations
+per frame with backward Euler, 8 of 71 frames failed) and the path jumps where a
+step fails (RMS jerk 1705 m/s³ against 204 at the defaults).
 
 :func:`main` is a typer command (``physeme bench dynamics``): it prints a
 table and writes the numbers as JSON.
@@ -65,10 +68,8 @@ from physeme.worker.process import WorkerProcess
 
 FloatArray = npt.NDArray[np.float64]
 
-FACE_RAYLEIGH: tuple[float, float] = (80.0, 0.02)
-"""(α 1/s, β s) of the face's Rayleigh damping in ArtiSynth's face model
-(``BadinJawTongueFaceTension``: particle damping 80, stiffness damping 0.02):
-every mode at least critically damped (√(αβ) ≥ 1)."""
+BENCH_RAYLEIGH: tuple[float, float] = (10.0, 0.002)
+"""(α 1/s, β s) of the benchmark's Rayleigh damping: the worker's defaults."""
 
 DEFAULT_TEXT = "Bob may wash the blue sheep"
 """The benchmark's sentence: bilabial closures, rounding, spreading and jaw opening."""
@@ -347,7 +348,7 @@ def run_benchmark(
     rate_wpm: int = DEFAULT_RATE_WPM,
     rate_hz: float = 100.0,
     substeps: int = 2,
-    rayleigh: tuple[float, float] = FACE_RAYLEIGH,
+    rayleigh: tuple[float, float] = BENCH_RAYLEIGH,
     press_mm: float = 1.0,
     modes: tuple[ForwardMode, ...] = tuple(ForwardMode),
     object_scene: bool = True,
@@ -518,10 +519,10 @@ def main(
     ] = 2,
     rayleigh_mass: Annotated[
         float, typer.Option(min=0, help="α of the damping D = αM + βK, 1/s.")
-    ] = FACE_RAYLEIGH[0],
+    ] = BENCH_RAYLEIGH[0],
     rayleigh_stiffness: Annotated[
         float, typer.Option(min=0, help="β of the damping D = αM + βK, s.")
-    ] = FACE_RAYLEIGH[1],
+    ] = BENCH_RAYLEIGH[1],
     press_mm: Annotated[
         float, typer.Option(min=0, help="How far the lollipop is pressed into the lips, mm.")
     ] = 1.0,
