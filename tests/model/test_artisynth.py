@@ -40,7 +40,8 @@ from scipy.spatial import cKDTree
 Array = npt.NDArray[np.float64]
 
 # Forward responses of the two TetGen resolutions must agree this closely
-# (relative L2 difference of the marker displacements; measured ≈ 0.05).
+# (relative L2 difference of the marker displacements; measured 0.082 between
+# 43.8k and 82.7k tets).
 REMESH_TOLERANCE = 0.2
 
 
@@ -347,7 +348,7 @@ def remeshed(
 ) -> list[ModelBundle]:
     root = tmp_path_factory.mktemp("badin-remeshed")
     out = []
-    for tets in (90_000, 140_000):
+    for tets in (45_000, 90_000):
         summary = import_artisynth(badin, root / f"tets{tets}", tets=tets, quality=3.0)
         assert summary.method == "tetgen" and summary.build is not None
         out.append(read_bundle(root / f"tets{tets}"))

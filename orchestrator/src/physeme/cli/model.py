@@ -303,7 +303,7 @@ def import_artisynth_command(
     mesh, ~300 skin markers; in Physeme's face frame (x left, y up, z forward,
     metres). Without --tets the original 6,342 elements become ~37k tets on the
     original 8,720 nodes; with --tets N the same boundary, muscles and node sets
-    are re-meshed by TetGen (at quality 3 the coarsest is ~92k tets).
+    are re-meshed by TetGen (at quality 3 the coarsest is ~43k tets).
     """
     from physeme.model.artisynth import import_artisynth
 

@@ -54,8 +54,9 @@ What the importer promises:
   (:func:`import_artisynth` does both). The source boundary folds through
   itself at the mouth corners; :func:`untangle_surface` moves the ~20
   vertices involved by < 0.4 mm first (TetGen refuses a self-intersecting
-  surface). TetGen keeps the boundary's ~4 mm triangles, so the coarsest
-  re-meshed face is ~100k tets at quality 3.
+  surface). TetGen keeps the boundary's vertices (~4 mm apart) and its thin lips
+  and eyelids need small tets, so the coarsest re-meshed face is ~43k tets at
+  quality 3, ~60k at 2 and ~100k at the builder's 1.5.
 
 Bad input (a missing file, a malformed line, an element that is neither a
 hexahedron nor a wedge, a fibre point that is absent) raises
@@ -108,8 +109,9 @@ SIGMA_MAX_PA = 3.0e5
 #: the elements within 6 mm of each fibre.
 DEFAULT_RADIUS_MM = 6.0
 #: TetGen radius-edge bound of the re-meshed face. The Badin boundary keeps its
-#: ~4 mm triangles and thin lips and eyelids, so the builder's 1.5 cannot go
-#: below ~210k tets; 3 gives ~92k at the coarsest, 2 ~130k.
+#: ~4 mm vertex spacing and thin lips and eyelids, so the builder's 1.5 cannot go
+#: below ~100k tets (6.7 % of them above the bound); 3 gives ~43k at the
+#: coarsest, 2 ~60k (``--tets 30000``, with the builder's facet merging).
 DEFAULT_REMESH_QUALITY = 3.0
 
 #: Source abbreviation → muscle name in the bundle (before the _l / _r suffix).
