@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-import pytest
 from physeme.model.bundle import ModelBundle
 from physeme.worker.forward import (
     Contact,
@@ -116,17 +115,6 @@ def _depth_inside_flesh(face: ModelBundle, x: FloatArray, vertices: list[int]) -
     return worst
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "lip-lip self contact is fragile: on the face built before the facet-merging builder "
-        "(22,357 tets) this press converges (< 0.1 mm inside flesh), but on the current "
-        "generated face at 18k, 22k and 30k tets (and on the old surface re-meshed to 22,921 "
-        "tets) every frame ends line_search_failed with self contact on, and converges with "
-        "it off: the self-contact energy is not smooth enough for Newton on every mesh "
-        "(issue 10's open item)"
-    ),
-)
 def test_lips_pressed_together_interpenetrate_only_without_contact(
     face_worker: WorkerProcess, small_face: ModelBundle
 ) -> None:

@@ -86,6 +86,52 @@ Eigen::Matrix<double, N, N> ProjectPsd(const Eigen::Matrix<double, N, N>& h) {
   return eig.eigenvectors() * lambda.asDiagonal() * eig.eigenvectors().transpose();
 }
 
+double Value(double x) { return x; }
+template <typename T>
+double Value(const Eigen::AutoDiffScalar<T>& x) {
+  return Value(x.value());
+}
+
+// C² smooth step over t ∈ [−1, 1]: 0 below, 1 above, S(t) + S(−t) = 1.
+template <typename S>
+S SmoothStep(const S& t) {
+  if (Value(t) <= -1.0) return S(0.0);
+  if (Value(t) >= 1.0) return S(1.0);
+  const S u = 0.5 * (t + 1.0);
+  return u * u * u * (10.0 + u * (-15.0 + 6.0 * u));
+}
+
+// The geometry of the blended vertex–triangle term: d = signed distance of v
+// to the plane of (a, b, c), s_k = signed in-plane distance of v's projection
+// to edge k (ab, bc, ca; > 0 towards the triangle's inside).
+template <typename S>
+void BlendGeometry(const Eigen::Matrix<S, 12, 1>& q, S* d, S s[3]) {
+  using V3 = Eigen::Matrix<S, 3, 1>;
+  const V3 v = q.template segment<3>(0);
+  const V3 x[3] = {q.template segment<3>(3), q.template segment<3>(6), q.template segment<3>(9)};
+  const V3 u = (x[1] - x[0]).cross(x[2] - x[0]);
+  const V3 n = u / sqrt(u.squaredNorm());
+  *d = n.dot(v - x[0]);
+  for (int k = 0; k < 3; ++k) {
+    const V3 e = x[(k + 1) % 3] - x[k];
+    s[k] = e.cross(v - x[k]).dot(n) / sqrt(e.squaredNorm());
+  }
+}
+
+// E = scale · p³/3 · τ(p/D) · Π_k S(s_k/δ_k), p = −d, τ(r) = (1 − r²)³.
+template <typename S>
+S BlendedEnergy(const Eigen::Matrix<S, 12, 1>& q, double scale, double max_depth,
+                const Eigen::Vector3d& blend) {
+  S d, s[3];
+  BlendGeometry<S>(q, &d, s);
+  const S p = -d;
+  const S r = p / max_depth;
+  const S taper = (1.0 - r * r) * (1.0 - r * r) * (1.0 - r * r);
+  S e = (scale / 3.0) * p * p * p * taper;
+  for (int k = 0; k < 3; ++k) e *= SmoothStep<S>(s[k] / blend(k));
+  return e;
+}
+
 // Closest point on triangle (a, b, c) to p (Ericson, Real-Time Collision
 // Detection §5.1.5). region: 0 face, 1..3 vertex a/b/c, 4..6 edge ab/bc/ca.
 Eigen::Vector3d ClosestOnTriangle(const Eigen::Vector3d& p, const Eigen::Vector3d& a,
@@ -160,6 +206,7 @@ bool ContactOptions::IsValid(std::string* why) const {
   if (!(candidate_margin >= 0.0 && std::isfinite(candidate_margin)))
     return fail("candidate_margin must be ≥ 0");
   if (exclusion_rings < 1) return fail("exclusion_rings must be ≥ 1");
+  if (!(edge_blend > 0.0 && edge_blend <= 1.0)) return fail("edge_blend must be in (0, 1]");
   return true;
 }
 
@@ -170,6 +217,96 @@ Penalty CubicPenalty(double p, double scale) {
   out.first = scale * p * p;
   out.second = 2.0 * scale * p;
   return out;
+}
+
+Penalty TaperedPenalty(double p, double scale, double max_depth) {
+  Penalty out;
+  if (!(p > 0.0) || !(p < max_depth)) return out;
+  const double r = p / max_depth, w = 1.0 - r * r;
+  const double taper = w * w * w, taper1 = -6.0 * r * w * w / max_depth,
+               taper2 = (-6.0 * w * w + 24.0 * r * r * w) / (max_depth * max_depth);
+  const Penalty c = CubicPenalty(p, scale);
+  out.energy = c.energy * taper;
+  out.first = c.first * taper + c.energy * taper1;
+  out.second = c.second * taper + 2.0 * c.first * taper1 + c.energy * taper2;
+  return out;
+}
+
+double BlendWeight(double t) { return SmoothStep<double>(t); }
+
+bool BlendedPointTriangleSupport(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                 const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                                 double max_depth, const Eigen::Vector3d& blend,
+                                 double* penetration, Eigen::Vector3d* edge_distance) {
+  Vec12 q;
+  q << v, a, b, c;
+  if (!((b - a).cross(c - a).squaredNorm() > 0.0)) return false;
+  double d, s[3];
+  BlendGeometry<double>(q, &d, s);
+  if (penetration) *penetration = -d;
+  if (edge_distance) *edge_distance = Eigen::Vector3d(s[0], s[1], s[2]);
+  if (!(-d > 0.0 && -d < max_depth)) return false;
+  for (int k = 0; k < 3; ++k)
+    if (!(s[k] > -blend(k))) return false;
+  return true;
+}
+
+namespace {
+
+// The blended term up to derivative `order` (0: energy, 1: + gradient, 2: +
+// Hessian, projected when asked); the others stay zero.
+PointTriangleTerm BlendedTerm(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                              const Eigen::Vector3d& b, const Eigen::Vector3d& c, double scale,
+                              double max_depth, const Eigen::Vector3d& blend, int order,
+                              bool project) {
+  PointTriangleTerm out;
+  double p = 0.0;
+  Eigen::Vector3d edge_distance;
+  if (!BlendedPointTriangleSupport(v, a, b, c, max_depth, blend, &p, &edge_distance)) return out;
+  Vec12 qd;
+  qd << v, a, b, c;
+  using AD1 = Eigen::AutoDiffScalar<Vec12>;
+  if (order == 0) {
+    out.energy = BlendedEnergy<double>(qd, scale, max_depth, blend);
+  } else if (order == 1) {
+    Eigen::Matrix<AD1, 12, 1> q;
+    for (int i = 0; i < 12; ++i) q(i) = AD1(qd(i), 12, i);
+    const AD1 e = BlendedEnergy<AD1>(q, scale, max_depth, blend);
+    out.energy = e.value();
+    out.gradient = e.derivatives();
+  } else {
+    // Exact gradient and Hessian by nested forward-mode differentiation.
+    using AD2 = Eigen::AutoDiffScalar<Eigen::Matrix<AD1, 12, 1>>;
+    Eigen::Matrix<AD2, 12, 1> q;
+    for (int i = 0; i < 12; ++i) {
+      q(i).value() = AD1(qd(i), 12, i);
+      q(i).derivatives() = Eigen::Matrix<AD1, 12, 1>::Constant(AD1(0.0, Vec12::Zero()));
+      q(i).derivatives()(i) = AD1(1.0, Vec12::Zero());
+    }
+    const AD2 e = BlendedEnergy<AD2>(q, scale, max_depth, blend);
+    Mat12 h;
+    for (int i = 0; i < 12; ++i) h.row(i) = e.derivatives()(i).derivatives().transpose();
+    h = 0.5 * (h + h.transpose());
+    out.energy = e.value().value();
+    out.gradient = e.value().derivatives();
+    out.hessian = project ? ProjectPsd<12>(h) : h;
+  }
+  if (!(out.energy > 0.0) || !std::isfinite(out.energy)) return {};
+  out.active = true;
+  out.penetration = p;
+  out.over_triangle = edge_distance.minCoeff() >= 0.0;
+  return out;
+}
+
+}  // namespace
+
+PointTriangleTerm BlendedPointTrianglePenalty(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                              const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                                              double scale, double max_depth,
+                                              const Eigen::Vector3d& blend, bool project) {
+  if (!(max_depth > 0.0) || !(blend.minCoeff() > 0.0))
+    throw std::invalid_argument("BlendedPointTrianglePenalty: max_depth and blend must be > 0");
+  return BlendedTerm(v, a, b, c, scale, max_depth, blend, 2, project);
 }
 
 double PlaneDistance(const Eigen::Vector3d& v, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
@@ -445,20 +582,26 @@ SurfaceContact::SurfaceContact(const mesh::TetMesh& mesh, const mesh::TriangleMa
         }
       }
   }
+  // Blend widths per triangle edge (rest lengths) and the widest.
+  blend_.resize(triangles_.rows());
+  for (int t = 0; t < triangles_.rows(); ++t)
+    for (int k = 0; k < 3; ++k) {
+      const double length =
+          (rest.row(triangles_(t, (k + 1) % 3)) - rest.row(triangles_(t, k))).norm();
+      if (!(length > 0.0))
+        throw std::invalid_argument("contact surface triangle " + std::to_string(t) +
+                                    " is degenerate at rest");
+      blend_[t](k) = options_.edge_blend * length;
+      max_blend_ = std::max(max_blend_, blend_[t](k));
+    }
   // Pairs that would count at rest are the surface's own shape, never contact.
   if (options_.self_contact) {
-    std::vector<Eigen::Vector3d> face, vertex;
-    Normals(rest, &face, &vertex);
-    for (const auto& [v, t] : RawCandidates(rest)) {
-      int region = 0;
-      const Eigen::Vector3d p = rest.row(v).transpose();
-      const Eigen::Vector3d c = ClosestOnTriangle(p, rest.row(triangles_(t, 0)).transpose(),
-                                                  rest.row(triangles_(t, 1)).transpose(),
-                                                  rest.row(triangles_(t, 2)).transpose(), &region);
-      const double r = (p - c).norm();
-      if (r < options_.max_depth && (p - c).dot(PseudoNormal(t, region, face, vertex)) <= 0.0)
+    for (const auto& [v, t] : RawCandidates(rest))
+      if (BlendedPointTriangleSupport(rest.row(v).transpose(), rest.row(triangles_(t, 0)).transpose(),
+                                      rest.row(triangles_(t, 1)).transpose(),
+                                      rest.row(triangles_(t, 2)).transpose(), options_.max_depth,
+                                      blend_[t], nullptr, nullptr))
         excluded_at_rest_.emplace_back(v, t);
-    }
     std::sort(excluded_at_rest_.begin(), excluded_at_rest_.end());
   }
 }
@@ -466,15 +609,40 @@ SurfaceContact::SurfaceContact(const mesh::TetMesh& mesh, const mesh::TriangleMa
 std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeMatrix& x) const {
   std::vector<std::pair<int, int>> out;
   if (triangles_.rows() == 0) return out;
-  const double inflate = options_.max_depth + options_.candidate_margin;
-  // Cell size: the mean triangle box size plus the inflation.
+  // Each triangle's box at x, inflated by everything its term can reach:
+  // max_depth off its plane, and in the plane the corners of the region
+  // {s_k > −δ_k}, which lie |δ_i e_j + δ_j e_i| / sin θ from the corner
+  // (θ the corner's angle, e_i, e_j unit vectors along its edges, δ_i, δ_j
+  // the blend widths of those edges).
   double mean = 0.0;
   std::vector<Eigen::AlignedBox3d> boxes(triangles_.rows());
   for (int t = 0; t < triangles_.rows(); ++t) {
-    for (int k = 0; k < 3; ++k) boxes[t].extend(Eigen::Vector3d(x.row(triangles_(t, k)).transpose()));
+    Eigen::Vector3d corner[3];
+    for (int k = 0; k < 3; ++k) {
+      corner[k] = x.row(triangles_(t, k)).transpose();
+      boxes[t].extend(corner[k]);
+    }
+    double reach = 0.0;
+    for (int k = 0; k < 3; ++k) {
+      // Edges at corner k: edge k (to k + 1) and edge k − 1 (from k − 1).
+      const Eigen::Vector3d e1 = corner[(k + 1) % 3] - corner[k], e2 = corner[(k + 2) % 3] - corner[k];
+      const double l1 = e1.norm(), l2 = e2.norm();
+      const double sine = e1.cross(e2).norm() / (l1 * l2);
+      const double d1 = blend_[t]((k + 2) % 3), d2 = blend_[t](k);  // widths of edges (k−1) and k
+      const double r = (d1 * e1 / l1 + d2 * e2 / l2).norm() / sine;
+      reach = std::max(reach, std::isfinite(r) ? r : std::numeric_limits<double>::infinity());
+    }
+    const double inflate = options_.max_depth + reach + options_.candidate_margin;
+    if (!std::isfinite(inflate)) {
+      boxes[t] = Eigen::AlignedBox3d();  // Degenerate at x: no term (empty box).
+      continue;
+    }
+    boxes[t].min().array() -= inflate;
+    boxes[t].max().array() += inflate;
     mean += boxes[t].sizes().maxCoeff();
   }
-  const double cell = mean / triangles_.rows() + 2.0 * inflate;
+  const double cell = mean / triangles_.rows();
+  if (!(cell > 0.0) || !std::isfinite(cell)) return out;
   auto key = [cell](const Eigen::Vector3d& p) {
     return CellKey{static_cast<long>(std::floor(p.x() / cell)),
                    static_cast<long>(std::floor(p.y() / cell)),
@@ -482,8 +650,9 @@ std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeM
   };
   std::unordered_map<CellKey, std::vector<int>, CellHash> grid;
   for (int t = 0; t < triangles_.rows(); ++t) {
-    const CellKey lo = key(boxes[t].min().array() - inflate);
-    const CellKey hi = key(boxes[t].max().array() + inflate);
+    if (boxes[t].isEmpty()) continue;
+    const CellKey lo = key(boxes[t].min());
+    const CellKey hi = key(boxes[t].max());
     for (long i = lo.x; i <= hi.x; ++i)
       for (long j = lo.y; j <= hi.y; ++j)
         for (long k = lo.z; k <= hi.z; ++k) grid[{i, j, k}].push_back(t);
@@ -494,7 +663,7 @@ std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeM
     if (it == grid.end()) continue;
     const std::vector<int>& near = nearby_[v];
     for (int t : it->second) {
-      if (boxes[t].exteriorDistance(p) > inflate) continue;
+      if (!boxes[t].contains(p)) continue;
       bool adjacent = false;
       for (int k = 0; k < 3 && !adjacent; ++k)
         adjacent = std::binary_search(near.begin(), near.end(), triangles_(t, k));
@@ -534,53 +703,35 @@ Eigen::Vector3d SurfaceContact::PseudoNormal(int t, int region,
   return mate >= 0 ? Eigen::Vector3d(face[t] + face[mate]) : face[t];
 }
 
-void SurfaceContact::UpdateCandidates(const mesh::NodeMatrix& x) {
-  candidates_.clear();
-  if (!options_.self_contact) return;
+std::vector<std::pair<int, int>> SurfaceContact::SelfPairs(const mesh::NodeMatrix& x) const {
+  std::vector<std::pair<int, int>> out;
+  if (!options_.self_contact) return out;
   for (const auto& pair : RawCandidates(x))
     if (!std::binary_search(excluded_at_rest_.begin(), excluded_at_rest_.end(), pair))
-      candidates_.push_back(pair);
+      out.push_back(pair);
+  return out;
 }
+
+void SurfaceContact::UpdateCandidates(const mesh::NodeMatrix& x) { candidates_ = SelfPairs(x); }
 
 ContactEvaluation SurfaceContact::Evaluate(const mesh::NodeMatrix& x, mesh::NodeMatrix* gradient,
                                            std::vector<HessianBlock>* hessian, bool project) const {
+  if (x.rows() != mesh_.num_nodes() || !x.allFinite())
+    throw std::invalid_argument("SurfaceContact::Evaluate: x must be #nodes × 3 and finite");
   ContactEvaluation out;
   const double k = options_.stiffness;
-  // Per vertex: the closest feature over its candidate triangles; inside
-  // when (x_v − c)·N < 0 with N that feature's pseudo-normal at x.
-  std::vector<Eigen::Vector3d> face_normal;
-  std::vector<Eigen::Vector3d> vertex_normal;
-  if (!candidates_.empty()) Normals(x, &face_normal, &vertex_normal);
-  for (size_t begin = 0; begin < candidates_.size();) {
-    const int v = candidates_[begin].first;
-    size_t end = begin;
-    while (end < candidates_.size() && candidates_[end].first == v) ++end;
-    const Eigen::Vector3d p = x.row(v).transpose();
-    ClosestFeature closest;
-    for (size_t i = begin; i < end; ++i) {
-      const int t = candidates_[i].second;
-      int region = 0;
-      const Eigen::Vector3d c = ClosestOnTriangle(p, x.row(triangles_(t, 0)).transpose(),
-                                                  x.row(triangles_(t, 1)).transpose(),
-                                                  x.row(triangles_(t, 2)).transpose(), &region);
-      closest.Offer(t, c, region, (p - c).squaredNorm());
-    }
-    const double best = closest.distance2;
-    const int best_t = closest.triangle, best_region = closest.region;
-    const Eigen::Vector3d best_point = closest.point;
-    begin = end;
-    if (best_t < 0 || !(best < options_.max_depth * options_.max_depth) || best == 0.0) continue;
-    if ((p - best_point).dot(PseudoNormal(best_t, best_region, face_normal, vertex_normal)) >= 0.0)
-      continue;
-    const std::array<int, 4> nodes{v, triangles_(best_t, 0), triangles_(best_t, 1),
-                                   triangles_(best_t, 2)};
-    const PointTriangleTerm term =
-        FeaturePenalty(p, x.row(nodes[1]).transpose(), x.row(nodes[2]).transpose(),
-                       x.row(nodes[3]).transpose(), best_region, k * area_[v], project);
+  // Self contact: every pair whose blended term has support at x (found
+  // from x itself, so the energy is a function of x alone).
+  for (const auto& [v, t] : SelfPairs(x)) {
+    const std::array<int, 4> nodes{v, triangles_(t, 0), triangles_(t, 1), triangles_(t, 2)};
+    const Eigen::Vector3d p = x.row(v).transpose(), a = x.row(nodes[1]).transpose(),
+                          b = x.row(nodes[2]).transpose(), c = x.row(nodes[3]).transpose();
+    const PointTriangleTerm term = BlendedTerm(p, a, b, c, k * area_[v], options_.max_depth,
+                                               blend_[t], hessian ? 2 : gradient ? 1 : 0, project);
     if (!term.active) continue;
     out.energy += term.energy;
     out.active += 1;
-    out.max_penetration = std::max(out.max_penetration, term.penetration);
+    if (term.over_triangle) out.max_penetration = std::max(out.max_penetration, term.penetration);
     if (gradient)
       for (int i = 0; i < 4; ++i) gradient->row(nodes[i]) += term.gradient.segment<3>(3 * i).transpose();
     if (hessian) {

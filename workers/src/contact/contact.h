@@ -12,19 +12,33 @@
 // minimized by the same Newton solve, with a PSD Hessian (the exact one,
 // projected on its non-negative eigenvalues) so the Newton system stays SPD.
 //
-// Self contact: a surface vertex v penetrates by p = its distance to the
-// closest point c over its candidate triangles when it lies behind that
-// feature ((x_v − c)·N < 0, N the face, edge or vertex pseudo-normal at the
-// current shape) and p < max_depth; p is then the plane distance (face),
-// the distance to an edge's line or to a vertex, continuous as the closest
-// feature changes. Pairs (v, t) are excluded when t has a vertex within
-// `exclusion_rings` edge rings of v on the surface, or when v is already
-// behind t at the rest shape (the surface's own folds and the mouth
-// corners, where upper and lower lip meet). Candidate pairs come from a
-// spatial hash of the triangles' boxes inflated by max_depth + candidate_margin
-// (UpdateCandidates, once per Newton iteration); Evaluate then tests every
-// candidate exactly, so line-search trials see contacts that start inside a
-// step.
+// Self contact: a sum over (vertex v, surface triangle t) pairs of smooth
+// terms, so that the energy is C² in x wherever the triangles are not
+// degenerate (Newton's line search then compares like with like):
+//
+//   E_vt = k · A_v · P(p) · Π_k S(s_k / δ_k)
+//
+// with p = −d, d the signed distance of v to t's plane (the consistent sign
+// rule: v is inside when behind t's outward plane), P(p) = p³/3 · (1 −
+// (p/D)²)³ for 0 < p < D = max_depth (the cubic penalty near first touch,
+// tapered to zero with two vanishing derivatives at D: a vertex that deep is
+// on the far side of a thin part), s_k the signed in-plane distance of v's
+// projection to t's edge k (> 0 inside), δ_k = edge_blend × that edge's rest
+// length, and S the C² quintic step from 0 at s = −δ to 1 at s = +δ. Two
+// triangles sharing an edge share its δ, and S(s) + S(−s) = 1, so on a flat
+// surface the terms of a vertex sliding across an edge add up to one
+// triangle's: no closest-feature switch, no jump or kink in E or ∇E. The
+// Hessian of each term is exact (nested forward-mode differentiation) and
+// projected on its non-negative eigenvalues for Newton. Pairs are found from
+// the x being evaluated (a spatial hash of the triangles' boxes inflated by
+// everything a term can reach), so E is a function of x alone. Pairs (v, t)
+// are excluded when t has a vertex within `exclusion_rings` edge rings of v
+// on the surface, or when the term is non-zero at the rest shape (the
+// surface's own folds and the mouth corners, where upper and lower lip
+// meet). max_penetration reports the deepest p of the terms whose vertex
+// projects inside its triangle (not only into the margin it fades out over,
+// where a vertex beside a convex rounding can sit behind the plane of a
+// triangle it is not inside).
 //
 // Rigid meshes: p = −φ with φ the signed distance to the mesh (closest point
 // over all triangles, sign from angle-weighted pseudo-normals). A closed mesh
@@ -62,12 +76,17 @@ namespace physeme::contact {
 struct ContactOptions {
   // k of E = k A p³ / 3, Pa/m² (pressure k p² at penetration p).
   double stiffness = 1e12;
-  // Self and open-mesh penetrations deeper than this (m) are ignored (a
-  // vertex that deep is on the far side of a thin part, not touching it).
+  // Self contact: the penalty tapers to zero at this depth (m); open-mesh
+  // and object-vertex penetrations deeper than this are ignored (a vertex
+  // that deep is on the far side of a thin part, not touching it).
   double max_depth = 2e-3;
-  // Self-contact candidates: triangles whose box, inflated by max_depth +
-  // this (m), holds the vertex.
-  double candidate_margin = 2e-3;
+  // Self contact: the width over which a triangle's term fades out across
+  // each of its edges, as a fraction of the edge's rest length (δ_e).
+  double edge_blend = 0.25;
+  // Self-contact pairs: triangles whose box, inflated by max_depth + the
+  // widest δ_e + this (m), holds the vertex (the terms vanish beyond
+  // max_depth + δ_e, so 0 misses none).
+  double candidate_margin = 0.0;
   // Self contact: surface edge rings around a vertex whose triangles it never
   // touches.
   int exclusion_rings = 2;
@@ -83,11 +102,20 @@ struct Penalty {
   double energy = 0.0, first = 0.0, second = 0.0;
 };
 Penalty CubicPenalty(double penetration, double scale);
+// The self-contact profile: the cubic penalty tapered to zero at max_depth,
+// E = scale · p³/3 · (1 − (p/D)²)³ for 0 < p < D, else 0 (C² at 0 and at D).
+Penalty TaperedPenalty(double penetration, double scale, double max_depth);
+// The C² blend S(t) of the self-contact term across a triangle's edge: 0 for
+// t ≤ −1, 1 for t ≥ 1, the quintic smooth step between (S(t) + S(−t) = 1).
+double BlendWeight(double t);
 
 // One vertex–triangle term (self contact). Dofs: x_v, x_a, x_b, x_c.
 struct PointTriangleTerm {
   bool active = false;
   double penetration = 0.0;  // m
+  // Blended self-contact term: v's projection lies inside the triangle
+  // (every s_k ≥ 0), not only in the margin its term fades out over.
+  bool over_triangle = true;
   double energy = 0.0;       // J
   Eigen::Matrix<double, 12, 1> gradient = Eigen::Matrix<double, 12, 1>::Zero();   // ∂E/∂x
   Eigen::Matrix<double, 12, 12> hessian = Eigen::Matrix<double, 12, 12>::Zero();  // PSD
@@ -104,6 +132,23 @@ PointTriangleTerm PointTrianglePenalty(const Eigen::Vector3d& v, const Eigen::Ve
 PointTriangleTerm FeaturePenalty(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
                                  const Eigen::Vector3d& b, const Eigen::Vector3d& c, int region,
                                  double scale, bool project = true);
+// The smooth vertex–triangle self-contact term (see the file comment):
+// E = scale · TaperedPenalty(p) · Π_k S(s_k/δ_k) with p = −d (d the signed
+// distance of v to the plane of (a, b, c)) and s_k the signed in-plane
+// distance of v's projection to edge k (ab, bc, ca), > 0 inside the triangle.
+// `blend` = (δ_ab, δ_bc, δ_ca) > 0 (m). Exact gradient and Hessian (nested
+// forward-mode differentiation), projected on its non-negative eigenvalues
+// when asked. Inactive (all zero) outside its support.
+PointTriangleTerm BlendedPointTrianglePenalty(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                              const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                                              double scale, double max_depth,
+                                              const Eigen::Vector3d& blend, bool project = true);
+// Whether that term is non-zero: 0 < p < max_depth and s_k > −δ_k for every
+// edge (p and (s_ab, s_bc, s_ca) are written where non-null).
+bool BlendedPointTriangleSupport(const Eigen::Vector3d& v, const Eigen::Vector3d& a,
+                                 const Eigen::Vector3d& b, const Eigen::Vector3d& c,
+                                 double max_depth, const Eigen::Vector3d& blend,
+                                 double* penetration, Eigen::Vector3d* edge_distance);
 // Signed distance d of v to the plane of (a, b, c) and its gradient (12).
 double PlaneDistance(const Eigen::Vector3d& v, const Eigen::Vector3d& a, const Eigen::Vector3d& b,
                      const Eigen::Vector3d& c, Eigen::Matrix<double, 12, 1>* gradient);
@@ -188,19 +233,22 @@ class SurfaceContact {
   const ContactOptions& options() const { return options_; }
   // The rigid meshes for the next evaluations (must outlive them).
   void SetObstacles(std::vector<Obstacle> obstacles) { obstacles_ = std::move(obstacles); }
-  // Self-contact candidate pairs near x.
+  // Stores the self-contact pairs near x for inspection (candidates());
+  // Evaluate finds its own pairs from the x it is given.
   void UpdateCandidates(const mesh::NodeMatrix& x);
   // Energy at x; adds ∂E/∂x to *gradient (#nodes × 3) and appends Hessian
   // blocks when non-null: PSD-projected, or exact with project = false.
   ContactEvaluation Evaluate(const mesh::NodeMatrix& x, mesh::NodeMatrix* gradient,
                              std::vector<HessianBlock>* hessian, bool project = true) const;
-  // Every (vertex, triangle) self-contact candidate of the last update.
+  // Every (vertex, triangle) self-contact pair of the last UpdateCandidates.
   const std::vector<std::pair<int, int>>& candidates() const { return candidates_; }
   const std::vector<int>& vertices() const { return vertices_; }
   double vertex_area(int node) const { return area_[node]; }
 
  private:
   std::vector<std::pair<int, int>> RawCandidates(const mesh::NodeMatrix& x) const;
+  // RawCandidates less the pairs excluded at rest (empty without self contact).
+  std::vector<std::pair<int, int>> SelfPairs(const mesh::NodeMatrix& x) const;
   // The obstacle's vertices against the surface triangles (adds to *out).
   void EvaluateObjectVertices(const Obstacle& obstacle, const mesh::NodeMatrix& x,
                               mesh::NodeMatrix* gradient, std::vector<HessianBlock>* hessian,
@@ -220,6 +268,8 @@ class SurfaceContact {
   std::vector<std::array<int, 3>> edge_mate_;  // Per triangle edge (ab, bc, ca): the other triangle or −1.
   std::vector<std::pair<int, int>> excluded_at_rest_;  // Sorted (vertex, triangle).
   std::vector<std::pair<int, int>> candidates_;
+  std::vector<Eigen::Vector3d> blend_;   // Per triangle: δ of edges ab, bc, ca (m).
+  double max_blend_ = 0.0;
   std::vector<Obstacle> obstacles_;
 };
 

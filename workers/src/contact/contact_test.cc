@@ -87,6 +87,114 @@ TEST(PointTrianglePenalty, ProjectedHessianIsPsdAndInactiveOutside) {
   EXPECT_FALSE(Term(Pack(deep)).active);
 }
 
+TEST(TaperedPenalty, DerivativesMatchFiniteDifferencesAndVanishAtBothEnds) {
+  const double scale = 3e6, depth = 2e-3, h = 1e-10;
+  for (const double p : {1e-4, 8e-4, 1.5e-3, 1.99e-3}) {
+    const Penalty at = TaperedPenalty(p, scale, depth);
+    const double fd1 = (TaperedPenalty(p + h, scale, depth).energy - TaperedPenalty(p - h, scale, depth).energy) / (2 * h);
+    const double fd2 = (TaperedPenalty(p + h, scale, depth).first - TaperedPenalty(p - h, scale, depth).first) / (2 * h);
+    EXPECT_NEAR(at.first, fd1, 1e-6 * std::abs(at.first) + 1e-12) << p;
+    EXPECT_NEAR(at.second, fd2, 1e-5 * std::abs(at.second) + 1e-6) << p;
+  }
+  // Near first touch it is the cubic penalty.
+  EXPECT_NEAR(TaperedPenalty(1e-5, scale, depth).energy, CubicPenalty(1e-5, scale).energy,
+              1e-4 * CubicPenalty(1e-5, scale).energy);
+  // C² at both ends of its support.
+  for (const double p : {1e-9, depth - 1e-9}) {
+    const Penalty at = TaperedPenalty(p, scale, depth);
+    EXPECT_LT(std::abs(at.first), 1e-9);
+    EXPECT_LT(std::abs(at.second), 1e-5 * scale * depth);
+  }
+  EXPECT_EQ(TaperedPenalty(depth, scale, depth).energy, 0.0);
+  EXPECT_EQ(TaperedPenalty(-1e-4, scale, depth).energy, 0.0);
+}
+
+TEST(BlendWeight, IsASymmetricC2Step) {
+  EXPECT_EQ(BlendWeight(-1.0), 0.0);
+  EXPECT_EQ(BlendWeight(1.0), 1.0);
+  EXPECT_DOUBLE_EQ(BlendWeight(0.0), 0.5);
+  const double h = 1e-6;
+  for (const double t : {-0.9, -0.3, 0.2, 0.7}) EXPECT_NEAR(BlendWeight(t) + BlendWeight(-t), 1.0, 1e-14);
+  // Slope and curvature vanish at the ends (C²).
+  for (const double t : {-1.0 + 1e-4, 1.0 - 1e-4}) {
+    EXPECT_LT(std::abs(BlendWeight(t + h) - BlendWeight(t - h)) / (2 * h), 1e-6);
+  }
+}
+
+// The blended self-contact term of a vertex at `v` under the Config triangle.
+const Eigen::Vector3d kBlend(0.8e-3, 0.9e-3, 0.85e-3);
+PointTriangleTerm Blended(const Vec12& q, bool project = false) {
+  const Config k = Unpack(q);
+  return BlendedPointTrianglePenalty(k.v, k.a, k.b, k.c, 2e6, 2e-3, kBlend, project);
+}
+
+TEST(BlendedPointTrianglePenalty, GradientAndHessianMatchFiniteDifferencesEverywhere) {
+  // Over the interior, in the margin of edge ca (x ≈ 0), beyond edge ab
+  // (y < 0), near corner a (both margins) and deep in the taper (p ≈ 1.8 mm).
+  std::vector<Eigen::Vector3d> points = {{0.0012, 0.0011, -0.0003}, {0.0004, 0.002, -0.0003},
+                                         {0.002, -0.0006, -0.0002}, {-0.0003, -0.0002, -0.0004},
+                                         {0.0015, 0.0013, -0.0018}};
+  for (const Eigen::Vector3d& v : points) {
+    Config k;
+    k.v = v;
+    const Vec12 q = Pack(k);
+    const PointTriangleTerm t = Blended(q);
+    ASSERT_TRUE(t.active) << v.transpose();
+    const double h = 1e-9;
+    for (int i = 0; i < 12; ++i) {
+      Vec12 qp = q, qm = q;
+      qp(i) += h;
+      qm(i) -= h;
+      const double fd = (Blended(qp).energy - Blended(qm).energy) / (2 * h);
+      EXPECT_NEAR(t.gradient(i), fd, 1e-5 * t.gradient.norm()) << "dof " << i << " at " << v.transpose();
+      const Vec12 fd_row = (Blended(qp).gradient - Blended(qm).gradient) / (2 * h);
+      EXPECT_LT((t.hessian.row(i).transpose() - fd_row).norm(), 1e-5 * t.hessian.norm())
+          << "dof " << i << " at " << v.transpose();
+    }
+    Eigen::Vector3d total = Eigen::Vector3d::Zero();
+    for (int i = 0; i < 4; ++i) total += t.gradient.segment<3>(3 * i);
+    EXPECT_LT(total.norm(), 1e-9 * t.gradient.norm());
+    // Projected: PSD.
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 12, 12>> eig(Blended(q, true).hessian);
+    EXPECT_GE(eig.eigenvalues().minCoeff(), -1e-9 * eig.eigenvalues().maxCoeff());
+  }
+  // Interior, away from the edges: exactly the tapered penalty of the plane distance.
+  Config k;
+  k.v = Eigen::Vector3d(0.00146, 0.00146, -0.0003);
+  const PointTriangleTerm t = Blended(Pack(k));
+  EXPECT_TRUE(t.over_triangle);
+  EXPECT_NEAR(t.energy, TaperedPenalty(t.penetration, 2e6, 2e-3).energy, 1e-12 * t.energy);
+  EXPECT_NEAR(t.penetration, -PlaneDistance(k.v, k.a, k.b, k.c, nullptr), 1e-15);
+  // Outside its support: inactive.
+  for (const Eigen::Vector3d v : {Eigen::Vector3d(0.0012, 0.0011, 0.0003),    // in front
+                                  Eigen::Vector3d(0.0012, 0.0011, -0.0021),   // deeper than max_depth
+                                  Eigen::Vector3d(0.0012, -0.0015, -0.0003)}) {  // beyond edge ab's margin
+    k.v = v;
+    EXPECT_FALSE(Blended(Pack(k)).active) << v.transpose();
+  }
+  k.v = Eigen::Vector3d(0.002, -0.0006, -0.0002);
+  EXPECT_FALSE(Blended(Pack(k)).over_triangle);
+  EXPECT_THROW(BlendedPointTrianglePenalty(k.v, k.a, k.b, k.c, 2e6, 2e-3, Eigen::Vector3d(0, 1e-3, 1e-3)),
+               std::invalid_argument);
+}
+
+TEST(BlendedPointTrianglePenalty, TwoCoplanarTrianglesAddUpAcrossTheirSharedEdge) {
+  // Triangles (a, b, c) and (b, a, d) in z = 0 share edge ab (y = 0); a vertex
+  // 0.2 mm below slides across it: the two terms sum to the one-triangle
+  // value (the blends of the shared edge add up to one) and the sum is smooth.
+  const Eigen::Vector3d a(0, 0, 0), b(0.006, 0, 0), c(0.003, 0.005, 0), d(0.003, -0.005, 0);
+  const double delta = 1e-3;
+  const Eigen::Vector3d first(delta, 1.3e-3, 1.3e-3);   // ab, bc, ca
+  const Eigen::Vector3d second(delta, 1.3e-3, 1.3e-3);  // ba, ad, db
+  const double interior = TaperedPenalty(2e-4, 2e6, 2e-3).energy;
+  for (double y = -1.5e-3; y <= 1.5e-3; y += 1e-4) {
+    const Eigen::Vector3d v(0.003, y, -2e-4);
+    const double sum = BlendedPointTrianglePenalty(v, a, b, c, 2e6, 2e-3, first).energy +
+                       BlendedPointTrianglePenalty(v, b, a, d, 2e6, 2e-3, second).energy;
+    EXPECT_NEAR(sum, interior, 1e-9 * interior) << "y " << y;
+  }
+}
+
 // Unit cube [0, 1]³ scaled to 1 cm, outward triangles.
 RigidMesh Cube() {
   Eigen::Matrix<double, Eigen::Dynamic, 3> v(8, 3);
@@ -214,6 +322,81 @@ TEST(SurfaceContact, NoContactAtRestAndGradientMatchesFiniteDifferences) {
       worst = std::max(worst, std::abs(fd - g(i, c)));
     }
   EXPECT_LT(worst, 1e-5 * g.norm());
+}
+
+TEST(SurfaceContact, SelfContactEnergyIsSmoothAlongAPathThroughNewPairs) {
+  // The upper block descends 3.6 mm through a 1 mm gap, tilted, with a
+  // wobble, its bottom vertices passing max_depth (2 mm) deep: pairs enter
+  // and leave along the way, without UpdateCandidates. The energy must be a
+  // C¹ function of x: each increment equals the trapezoid of its directional
+  // derivatives (a jump or a kink would break it; the closest-feature rule
+  // cut off at max_depth jumps there).
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  SurfaceContact contact(mesh, mesh.surface_triangles(), ContactOptions{});
+  const mesh::NodeMatrix rest = mesh.rest_positions();
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<double> noise(-1e-4, 1e-4);
+  mesh::NodeMatrix direction = mesh::NodeMatrix::Zero(rest.rows(), 3);
+  for (int i = 0; i < rest.rows(); ++i) {
+    if (rest(i, 2) > 0.0045) direction(i, 2) = -0.0036 * (1.0 + 0.2 * (rest(i, 0) - 0.005) / 0.01);
+    for (int c = 0; c < 3; ++c) direction(i, c) += 0.2 * noise(rng);
+  }
+  const int steps = 800;
+  double previous_e = 0.0, previous_slope = 0.0, worst = 0.0, scale = 0.0;
+  int max_active = 0;
+  for (int s = 0; s <= steps; ++s) {
+    const mesh::NodeMatrix x = rest + (static_cast<double>(s) / steps) * direction;
+    mesh::NodeMatrix g = mesh::NodeMatrix::Zero(x.rows(), 3);
+    const ContactEvaluation e = contact.Evaluate(x, &g, nullptr);
+    const double slope = (g.array() * direction.array()).sum() / steps;
+    if (s > 0) {
+      worst = std::max(worst, std::abs(e.energy - previous_e - 0.5 * (slope + previous_slope)));
+      scale = std::max(scale, std::abs(e.energy - previous_e));
+    }
+    max_active = std::max(max_active, e.active);
+    previous_e = e.energy;
+    previous_slope = slope;
+  }
+  ASSERT_GT(max_active, 8);
+  ASSERT_GT(scale, 0.0);
+  EXPECT_LT(worst, 0.02 * scale);
+}
+
+TEST(SurfaceContact, SelfContactHessianBlocksMatchFiniteDifferences) {
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  SurfaceContact contact(mesh, mesh.surface_triangles(), ContactOptions{});
+  mesh::NodeMatrix x = mesh.rest_positions();
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> noise(-5e-5, 5e-5);
+  for (int i = 0; i < x.rows(); ++i) {
+    if (x(i, 2) > 0.0045) x(i, 2) -= 0.0012;
+    for (int c = 0; c < 3; ++c) x(i, c) += noise(rng);
+  }
+  std::vector<HessianBlock> blocks;
+  mesh::NodeMatrix g = mesh::NodeMatrix::Zero(x.rows(), 3);
+  contact.Evaluate(x, &g, &blocks, /*project=*/false);
+  ASSERT_FALSE(blocks.empty());
+  // Assemble the dense exact Hessian, compare it with finite differences of the gradient.
+  const int n = static_cast<int>(x.rows());
+  Eigen::MatrixXd hessian = Eigen::MatrixXd::Zero(3 * n, 3 * n);
+  for (const HessianBlock& b : blocks)
+    for (int i = 0; i < b.count; ++i)
+      for (int j = 0; j < b.count; ++j)
+        hessian.block<3, 3>(3 * b.nodes[i], 3 * b.nodes[j]) += b.h.block<3, 3>(3 * i, 3 * j);
+  const double h = 1e-9;
+  double worst = 0.0;
+  for (int i = 0; i < n; ++i)
+    for (int c = 0; c < 3; ++c) {
+      mesh::NodeMatrix xp = x, xm = x, gp = mesh::NodeMatrix::Zero(n, 3), gm = gp;
+      xp(i, c) += h;
+      xm(i, c) -= h;
+      contact.Evaluate(xp, &gp, nullptr);
+      contact.Evaluate(xm, &gm, nullptr);
+      for (int j = 0; j < n; ++j)
+        for (int d = 0; d < 3; ++d)
+          worst = std::max(worst, std::abs((gp(j, d) - gm(j, d)) / (2 * h) - hessian(3 * j + d, 3 * i + c)));
+    }
+  EXPECT_LT(worst, 1e-4 * hessian.norm());
 }
 
 TEST(SurfaceContact, RigidObjectPushesSurfaceVertices) {

@@ -115,7 +115,6 @@ void DynamicSolver::Reset(const mesh::NodeMatrix& x, const mesh::NodeMatrix& vel
   assembler_.Evaluate(x_, activations, HessianKind::kProjected, &f, &damping_stiffness_);
   if (contact_) {
     mesh::NodeMatrix g = mesh::NodeMatrix::Zero(mesh.num_nodes(), 3);
-    contact_->UpdateCandidates(x_);
     contact_->Evaluate(x_, &g, nullptr);
     f -= FreeVector(g);
   }
@@ -188,18 +187,23 @@ bool DynamicSolver::FactorHessian(const mesh::NodeMatrix& x, const Eigen::Vector
   if (mass_coefficient_ > 0.0)
     for (int i = 0; i < tet_hessian_.rows(); ++i)
       tet_hessian_.coeffRef(i, i) += mass_coefficient_ * free_mass_(i);
-  const std::vector<int>& free_index = assembler_.free_index();
   std::vector<contact::HessianBlock> blocks;
-  if (contact_) {
-    contact_->Evaluate(x, nullptr, &blocks, kind != HessianKind::kExact);
-    for (const auto& b : blocks)
-      for (int i = 0; i < b.count; ++i)
-        for (int j = i + 1; j < b.count; ++j) {
-          const int fi = free_index[b.nodes[i]], fj = free_index[b.nodes[j]];
-          if (fi >= 0 && fj >= 0 && fi != fj)
-            contact_pairs_.insert({std::min(fi, fj), std::max(fi, fj)});
-        }
-  }
+  if (contact_) contact_->Evaluate(x, nullptr, &blocks, kind != HessianKind::kExact);
+  const bool ok = FactorWithContact(blocks);
+  s->assembly_seconds += SecondsSince(start) - cholesky_.factorize_seconds();
+  s->factorizations += 1;
+  s->factor_seconds += cholesky_.factorize_seconds();
+  return ok;
+}
+
+bool DynamicSolver::FactorWithContact(const std::vector<contact::HessianBlock>& blocks) {
+  const std::vector<int>& free_index = assembler_.free_index();
+  for (const auto& b : blocks)
+    for (int i = 0; i < b.count; ++i)
+      for (int j = i + 1; j < b.count; ++j) {
+        const int fi = free_index[b.nodes[i]], fj = free_index[b.nodes[j]];
+        if (fi >= 0 && fj >= 0 && fi != fj) contact_pairs_.insert({std::min(fi, fj), std::max(fi, fj)});
+      }
   if (contact_pairs_.empty() && blocks.empty()) {
     hessian_ = tet_hessian_;
   } else {
@@ -227,11 +231,79 @@ bool DynamicSolver::FactorHessian(const mesh::NodeMatrix& x, const Eigen::Vector
     hessian_ = tet_hessian_ + extra;
     hessian_.makeCompressed();
   }
-  s->assembly_seconds += SecondsSince(start);
-  const bool ok = cholesky_.Factorize(hessian_);
-  s->factorizations += 1;
-  s->factor_seconds += cholesky_.factorize_seconds();
-  return ok;
+  return cholesky_.Factorize(hessian_);
+}
+
+solve::Sensitivities DynamicSolver::ComputeStaticSensitivities(const mesh::NodeMatrix& x,
+                                                               const Eigen::VectorXd& activations,
+                                                               const Eigen::Vector3d& theta) {
+  const auto start = Clock::now();
+  assembler_.CheckInputs(x, activations);
+  if (!theta.allFinite())
+    throw std::invalid_argument("DynamicSolver::ComputeStaticSensitivities: θ is not finite");
+  const bool count = options_.newton.count_indefinite_tets;
+  solve::Sensitivities out;
+  const std::vector<int>& free_index = assembler_.free_index();
+  const Eigen::MatrixXd jaw_motion = assembler_.JawMotion(theta);
+  // −K_c,FJ ∂x_J/∂θ of the contact blocks (their non-free nodes move with
+  // the jaw or not at all: zero rows of ∂x/∂θ).
+  auto add_contact_jaw_forces = [&](const std::vector<contact::HessianBlock>& blocks,
+                                    Eigen::MatrixXd* jaw_forces) {
+    for (const auto& b : blocks)
+      for (int i = 0; i < b.count; ++i) {
+        const int fi = free_index[b.nodes[i]];
+        if (fi < 0) continue;
+        for (int j = 0; j < b.count; ++j) {
+          if (free_index[b.nodes[j]] >= 0) continue;
+          jaw_forces->middleRows<3>(3 * fi) -=
+              b.h.block<3, 3>(3 * i, 3 * j) * jaw_motion.middleRows<3>(3 * b.nodes[j]);
+        }
+      }
+  };
+  Eigen::MatrixXd unit_forces, jaw_forces;
+  const int indefinite = assembler_
+                             .EvaluateWithSensitivityTerms(x, activations, theta, HessianKind::kExact,
+                                                           &tet_hessian_, &unit_forces, &jaw_forces,
+                                                           count)
+                             .indefinite_tets;
+  out.indefinite_tets = count ? indefinite : -1;
+  std::vector<contact::HessianBlock> blocks;
+  if (contact_) contact_->Evaluate(x, nullptr, &blocks, /*project=*/false);
+  bool ok = FactorWithContact(blocks);
+  if (ok) {
+    add_contact_jaw_forces(blocks, &jaw_forces);
+  } else {
+    // Not SPD: the projected Hessians throughout, flagged approximate.
+    out.approximate = true;
+    assembler_.Evaluate(x, activations, HessianKind::kProjected, nullptr, &tet_hessian_);
+    blocks.clear();
+    if (contact_) contact_->Evaluate(x, nullptr, &blocks, /*project=*/true);
+    ok = FactorWithContact(blocks);
+    if (ok) {
+      jaw_forces = assembler_.JawForceSensitivity(x, activations, theta, HessianKind::kProjected);
+      add_contact_jaw_forces(blocks, &jaw_forces);
+    }
+  }
+  out.ok = ok;
+  if (!ok) {
+    out.seconds = SecondsSince(start);
+    return out;
+  }
+  const int m = assembler_.num_muscles();
+  Eigen::MatrixXd rhs(assembler_.num_free_dofs(), m + 3);
+  rhs.leftCols(m) = unit_forces;
+  rhs.rightCols(3) = jaw_forces;
+  const Eigen::MatrixXd solution = cholesky_.Solve(rhs);  // One blocked solve.
+  const mesh::TetMesh& mesh = assembler_.mesh();
+  out.dx_da = Eigen::MatrixXd::Zero(3 * mesh.num_nodes(), m);
+  out.dx_dtheta = jaw_motion;
+  const auto& free = mesh.free_nodes();
+  for (size_t k = 0; k < free.size(); ++k) {
+    out.dx_da.middleRows<3>(3 * free[k]) = solution.block(3 * k, 0, 3, m);
+    out.dx_dtheta.middleRows<3>(3 * free[k]) = solution.block(3 * k, m, 3, 3);
+  }
+  out.seconds = SecondsSince(start);
+  return out;
 }
 
 StepSummary DynamicSolver::Step(const Eigen::VectorXd& activations, const Eigen::Vector3d& theta,
@@ -287,10 +359,8 @@ StepSummary DynamicSolver::Step(const Eigen::VectorXd& activations, const Eigen:
     mesh::NodeMatrix trial = x;
     const auto& free = mesh.free_nodes();
     for (size_t k = 0; k < free.size(); ++k) trial.row(free[k]) = guess.segment<3>(3 * k).transpose();
-    if (contact_) contact_->UpdateCandidates(trial);
     if (std::isfinite(Potential(trial, activations, nullptr, nullptr, nullptr))) x = trial;
   }
-  if (contact_) contact_->UpdateCandidates(x);
   Eigen::VectorXd g;
   double magnitude = 0.0;
   double phi = Potential(x, activations, &g, &magnitude, nullptr);
@@ -386,16 +456,10 @@ StepSummary DynamicSolver::Step(const Eigen::VectorXd& activations, const Eigen:
     s.iterations += 1;
     s.exact_iterations += last_exact ? 1 : 0;
     use_exact = a_step == 1.0 || (integrator != Integrator::kStatic && last_exact);
-    if (contact_) {
-      contact_->UpdateCandidates(x);  // New candidates: Φ and ∇Φ under them.
-      phi = Potential(x, activations, &g, &magnitude, nullptr);
-      residual = g.norm();
-    } else {
-      phi = trial_phi;
-      g = trial_g;
-      magnitude = trial_magnitude;
-      residual = trial_residual;
-    }
+    phi = trial_phi;
+    g = trial_g;
+    magnitude = trial_magnitude;
+    residual = trial_residual;
   }
   // Accept: update velocity and acceleration.
   const Eigen::VectorXd xf = FreeVector(x);

@@ -26,10 +26,12 @@
 // quasistatic one), else the projected ones; backtracking until Armijo holds on Φ (or Φ
 // is flat at round-off and ‖∇Φ‖ drops), converged when ‖∇Φ_F‖ ≤
 // max(absolute_tolerance, relative_tolerance·‖∇Φ_F(x₀)‖) (NewtonOptions;
-// only these and the line-search fields are used). The contact candidate set
-// is recomputed at every Newton iteration. The sparsity of H is the tets'
-// pattern plus every self-contact node pair seen so far in this solver (it
-// only grows, so CHOLMOD re-analyzes only when a new pair appears).
+// only these and the line-search fields are used). The contact energy is a
+// function of x alone (SurfaceContact finds its pairs at every evaluation,
+// line-search trials included), so Armijo compares like with like. The
+// sparsity of H is the tets' pattern plus every self-contact node pair seen
+// so far in this solver (it only grows, so CHOLMOD re-analyzes only when a
+// new pair appears).
 //
 // Errors a user can cause throw std::invalid_argument; a step whose Newton
 // fails leaves the state unchanged and reports its status. Not thread-safe.
@@ -93,6 +95,24 @@ class DynamicSolver {
   // On failure the state is unchanged.
   StepSummary Step(const Eigen::VectorXd& activations, const Eigen::Vector3d& theta, double h);
 
+  // Sensitivities of the quasistatic equilibrium WITH contact (kStatic) at x,
+  // an equilibrium of E + E_c for (a, θ) such as positions() after a
+  // converged kStatic Step: with H = ∇²(E + E_c) over the free dofs (no
+  // inertia or damping terms),
+  //   dx_F/daᵢ = H_FF⁻¹ gᵢ,F,   dx_F/dθₖ = −H_FF⁻¹ H_FJ ∂x_J/∂θₖ,
+  // H_FJ including the contact terms that couple free nodes to jaw nodes.
+  // One factorization (the exact element and contact Hessians; if that H_FF
+  // is not positive definite, the projected ones and `approximate` is set)
+  // and one blocked solve, as solve::QuasistaticSolver::ComputeSensitivities
+  // (same layout: #nodes·3 rows, jaw rows = ∂x_J/∂θ, fixed rows zero). The
+  // obstacles are held where they are: a pose that moves with θ (teeth, an
+  // object on the jaw) contributes no term. Throws std::invalid_argument on
+  // wrong sizes or non-finite input; leaves the factorization for the next
+  // Step's pattern (values are refilled there).
+  solve::Sensitivities ComputeStaticSensitivities(const mesh::NodeMatrix& x,
+                                                  const Eigen::VectorXd& activations,
+                                                  const Eigen::Vector3d& theta);
+
   const mesh::NodeMatrix& positions() const { return x_; }
   const mesh::NodeMatrix& velocity() const { return v_; }
   const Eigen::VectorXd& mass() const { return mass_; }
@@ -108,6 +128,9 @@ class DynamicSolver {
   // Fills hessian_ at x; returns false if it cannot be factored.
   bool FactorHessian(const mesh::NodeMatrix& x, const Eigen::VectorXd& a,
                      material::HessianKind kind, solve::NewtonSummary* s);
+  // hessian_ = tet_hessian_ + the contact blocks (free rows and columns;
+  // the pattern grows by their node pairs), factored; false if not SPD.
+  bool FactorWithContact(const std::vector<contact::HessianBlock>& blocks);
   Eigen::VectorXd FreeVector(const mesh::NodeMatrix& m) const;
   void AddFree(const Eigen::VectorXd& step, double alpha, mesh::NodeMatrix* x) const;
 

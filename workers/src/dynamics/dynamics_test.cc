@@ -165,7 +165,9 @@ struct Lips {
   int lower_nodes = 0;
 };
 
-Lips TwoSlabs() {
+// With jaw_at_contact, the jaw drives the upper slab's bottom instead of its
+// top (so contact terms couple free nodes to jaw nodes).
+Lips TwoSlabs(bool upper_muscle = false, bool jaw_at_contact = false) {
   mesh::BlockOptions o;
   o.nx = 4;
   o.ny = 4;
@@ -185,8 +187,16 @@ Lips TwoSlabs() {
   in.material_ids.assign(2 * t, 0);
   in.muscle_ids.assign(2 * t, -1);
   in.fibers = mesh::NodeMatrix::Zero(2 * t, 3);
+  if (upper_muscle)  // One muscle along x through the upper slab.
+    for (int k = t; k < 2 * t; ++k) {
+      in.muscle_ids[k] = 0;
+      in.fibers.row(k) = Eigen::RowVector3d(1.0, 0.0, 0.0);
+    }
   in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) { return p.z() < 1e-9; });
-  in.jaw_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) { return p.z() > 0.009 - 1e-9; });
+  const double jaw_z = jaw_at_contact ? 0.005 : 0.009;
+  in.jaw_nodes = mesh::NodesWhere(in.rest_positions, [jaw_z](const Eigen::Vector3d& p) {
+    return std::abs(p.z() - jaw_z) < 1e-9;
+  });
   Lips lips{mesh::TetMesh::Create(in), {}, n};
   lips.jaw.tmj_point = Eigen::Vector3d(-1.0, 0.005, 0.009);
   lips.jaw.tmj_axis = Eigen::Vector3d(0.0, 1.0, 0.0);
@@ -254,6 +264,81 @@ TEST(Contact, LipsClosedWithContactDoNotInterpenetrate) {
 
 TEST(Contact, LipsClosedWithoutContactInterpenetrate) {
   EXPECT_GT(CloseLips(Integrator::kBackwardEuler, false, nullptr), 8e-4);
+}
+
+// Node-major flattening of a #nodes × 3 matrix (the rows of Sensitivities).
+Eigen::VectorXd Flat(const mesh::NodeMatrix& x) {
+  Eigen::VectorXd out(x.size());
+  for (int i = 0; i < x.rows(); ++i) out.segment<3>(3 * i) = x.row(i).transpose();
+  return out;
+}
+
+// dx/da and dx/dθ of the equilibrium with contact against central
+// differences, the upper slab (one muscle along x) pressed 0.6 mm into the
+// lower one.
+void CheckStaticSensitivities(bool jaw_at_contact) {
+  const Lips lips = TwoSlabs(/*upper_muscle=*/true, jaw_at_contact);
+  const fem::Assembler assembler(lips.mesh, Tissue(), lips.jaw);
+  contact::SurfaceContact contact(lips.mesh, lips.mesh.surface_triangles(), contact::ContactOptions{});
+  DynamicsOptions options;
+  options.integrator = Integrator::kStatic;
+  options.newton.absolute_tolerance = 1e-10;
+  options.newton.relative_tolerance = 0.0;
+  const Eigen::VectorXd mass = LumpedMass(lips.mesh, {kDensity});
+  const Eigen::VectorXd a = Eigen::VectorXd::Constant(1, 0.5);
+  const Eigen::Vector3d theta(0.0016, 0.0, 0.0);
+  DynamicSolver solver(assembler, mass, options, &contact);
+  solver.Reset(lips.mesh.rest_positions(), mesh::NodeMatrix::Zero(lips.mesh.num_nodes(), 3), a);
+  StepSummary last;
+  for (int k = 1; k <= 16; ++k) {
+    last = solver.Step(a * (k / 16.0), theta * (k / 16.0), 0.0);
+    ASSERT_EQ(last.newton.status, solve::NewtonStatus::kConverged) << last.newton.message;
+  }
+  ASSERT_GT(last.contact.active, 8);
+  ASSERT_GT(last.contact.max_penetration, 0.0);
+  const mesh::NodeMatrix x = solver.positions();
+  const solve::Sensitivities sens = solver.ComputeStaticSensitivities(x, a, theta);
+  ASSERT_TRUE(sens.ok);
+  EXPECT_FALSE(sens.approximate);
+  ASSERT_EQ(sens.dx_da.rows(), 3 * lips.mesh.num_nodes());
+  ASSERT_EQ(sens.dx_da.cols(), 1);
+  ASSERT_EQ(sens.dx_dtheta.cols(), 3);
+  // Central differences of the equilibrium, warm-started at x.
+  auto equilibrium = [&](const Eigen::VectorXd& a1, const Eigen::Vector3d& theta1) {
+    DynamicSolver s(assembler, mass, options, &contact);
+    s.Reset(x, mesh::NodeMatrix::Zero(x.rows(), 3), a1);
+    const StepSummary r = s.Step(a1, theta1, 0.0);
+    EXPECT_EQ(r.newton.status, solve::NewtonStatus::kConverged) << r.newton.message;
+    return Flat(s.positions());
+  };
+  const double da = 1e-4;
+  const Eigen::VectorXd fd_a = (equilibrium(a.array() + da, theta) - equilibrium(a.array() - da, theta)) / (2 * da);
+  ASSERT_GT(fd_a.norm(), 0.0);
+  EXPECT_LT((sens.dx_da.col(0) - fd_a).norm(), 5e-4 * fd_a.norm());
+  // Without the contact terms the same formula is far off: the test sees them.
+  solve::QuasistaticSolver bare(assembler, options.newton);
+  const solve::Sensitivities without = bare.ComputeSensitivities(x, a, theta);
+  for (int k = 0; k < 2; ++k) {  // Opening and the left condyle's slide.
+    const double dt = 1e-6;
+    Eigen::Vector3d step = Eigen::Vector3d::Zero();
+    step(k) = dt;
+    const Eigen::VectorXd fd = (equilibrium(a, theta + step) - equilibrium(a, theta - step)) / (2 * dt);
+    ASSERT_GT(fd.norm(), 0.0);
+    EXPECT_LT((sens.dx_dtheta.col(k) - fd).norm(), 5e-4 * fd.norm()) << "θ" << k;
+    EXPECT_GT((without.dx_dtheta.col(k) - fd).norm(), 0.1 * fd.norm()) << "θ" << k;
+  }
+  EXPECT_GT((without.dx_da.col(0) - fd_a).norm(), 0.1 * fd_a.norm());
+  EXPECT_THROW(solver.ComputeStaticSensitivities(x, Eigen::VectorXd::Zero(2), theta), std::invalid_argument);
+}
+
+TEST(StaticSensitivities, MatchCentralFiniteDifferencesWithActiveContact) {
+  CheckStaticSensitivities(/*jaw_at_contact=*/false);
+}
+
+TEST(StaticSensitivities, IncludeContactBetweenJawAndFreeNodes) {
+  // The jaw-driven nodes are the contacting ones: the lower slab moves with θ
+  // only through the contact coupling H_c,FJ ∂x_J/∂θ.
+  CheckStaticSensitivities(/*jaw_at_contact=*/true);
 }
 
 TEST(DynamicSolver, InvalidInputThrows) {
