@@ -50,9 +50,8 @@ def test_the_synthesized_word_is_close_to_its_truth(
     assert bilabial["phone"] == "b"
     assert bilabial["synth_min_gap_mm"] < bilabial["rest_gap_mm"]  # the lips close in
     report = json.loads((Path(synth["outputs"]) / "report.json").read_text())
-    # Lip-lip self contact (on by default in synthesis) leaves some frames of this
-    # face not converged (line_search_failed; issue 10's open item): they are
-    # reported, not hidden, and most of the word must still converge.
-    assert report["simulation"]["converged_frames"] >= 0.75 * report["frames"], report["simulation"]
+    # Contact is on by default in synthesis; every frame of the word converges
+    # (a frame that does not is reported in report.json, not hidden).
+    assert report["simulation"]["converged_frames"] == report["frames"], report["simulation"]
     for name in ("activations.png", "contact_sheet.png", "sequence.usda"):
         assert (Path(synth["outputs"]) / name).is_file()
