@@ -40,12 +40,15 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.23]",
-    "mouthPucker": "the lips come forward 2-3 mm of the target's 8-10 [0.44]",
-    "mouthSmile_L": "the lateral cheek rises and moves toward the ear 4-5 mm in the "
-    "target, 1-2 mm in the fit [0.60]",
-    "mouthStretch_L": "the corner moves back 5 of the target's 7 mm, and the risorius "
-    "bulges the lateral cheek out where the target slides toward the ear [0.48]",
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.25]",
+    "mouthPucker": "the lips come forward 2-3 mm of the target's 8-10 (the corners 3 of "
+    "10) with the orbicularis saturated: protruding, the lips leave the teeth, which "
+    "needs lip-teeth contact in the inverse instead of backs held to the bone [0.47]",
+    "mouthSmile_L": "the corner follows the dental arch back 5-9 mm in the target, 3-5 in "
+    "the fit (no lip-teeth contact), and the cheek beside the cut rim rises 4-5 mm in the "
+    "target, 1 mm in the fit [0.64]",
+    "mouthStretch_L": "the corner moves back 4 of the target's 6-7 mm (the arch again) "
+    "and the lower cheek beside it lags [0.54]",
 }
 
 
@@ -142,6 +145,14 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         behind = (np.abs(nodes_mm[held, :2] - labrale[:2]) < (12.0, 10.0)).all(axis=1)
         assert behind.sum() >= 20, (landmark, int(behind.sum()))
         assert (nodes_mm[held[behind], 2] < labrale[2] - 15.0).all()
+    # In front of the ears, beside the mouth, the cut rim is held by the skull (the
+    # parotid fascia anchors the risorius and the cheek's fascia); below the occlusal
+    # level it stays free, so the maxilla's and the mandible's nodes never meet there.
+    stomion = neutral[LANDMARK_VERTICES[62]]
+    fixed_mm = nodes_mm[model.fixed_nodes]
+    lateral = np.abs(fixed_mm[:, 0]) > 55.0
+    beside_mouth = np.abs(fixed_mm[:, 1] - (stomion[1] + 3.0)) < 5.0
+    assert (lateral & beside_mouth).sum() >= 8, int((lateral & beside_mouth).sum())
     # The jaw hinge of the ICT rig: behind the face, above the chin.
     hinge = np.array(spec.jaw.tmj_axis_point)
     menton = neutral[LANDMARK_VERTICES[8]]

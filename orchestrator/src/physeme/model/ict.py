@@ -29,7 +29,9 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
 * **jaw interface**: the inner surface of the lower face (below the occlusal level,
   outside the lips and outside a free band between the jaws at the sides, which here
   reaches down over the mandible's body, ``jaw_free_below_mm``) is ``bone_jaw``;
-  above it ``bone_fixed`` (the generated face's rule). The hinge is the ICT rig's:
+  above it ``bone_fixed`` (the generated face's rule); the cut rim is free along that
+  band except in front of the ear above the occlusal level (``rim_held_above_mm``),
+  where the parotid fascia holds it. The hinge is the ICT rig's:
   the lower teeth's rotation from the neutral mesh to ``jawOpen.obj`` when the folder
   has it, else an anatomical estimate in front of the ears;
 * **muscles**: the generated face's 39-muscle template (:func:`generate.muscles`)
@@ -158,11 +160,14 @@ ICT_MUSCLES: dict[
 ] = {
     # The superficial fascia of the lateral cheek (SMAS, with the upper platysma
     # fibres) drawn toward the zygomatic arch: in a smile the whole lower cheek beside
-    # the mouth rises and moves toward the ear.
-    "cheek_lift": ((64.0, 48.0, 0.55), (48.0, -20.0, 0.75), 4.0, 14.0),
-    # The risorius' lateral slips from the parotid fascia: the cheek below the corner
-    # drawn toward the ear (stretch).
-    "cheek_draw": ((68.0, -6.0, 0.5), (40.0, -20.0, 0.7), 3.5, 10.0),
+    # the mouth rises and moves toward the ear. The origin lies deep over the zygoma,
+    # where the flesh is held by the bone, so the pull has an anchor (an origin in the
+    # free flesh of the cheek only draws the cheek toward the mouth).
+    "cheek_lift": ((66.0, 26.0, 0.35), (42.0, -26.0, 0.75), 4.0, 16.0),
+    # The risorius' lateral slips from the parotid fascia in front of the ear (anchored
+    # there: the cut rim is held above the occlusal level, IctOptions.rim_held_above_mm):
+    # the cheek below the corner drawn toward the ear (stretch).
+    "cheek_draw": ((68.0, 12.0, 0.3), (40.0, -20.0, 0.7), 3.5, 10.0),
     # Incisivus labii superioris/inferioris: from the alveolar bone over the lateral
     # incisors (deep, behind the lip) to the modiolus; they draw the corners medially
     # and forward along the dental arch (pucker).
@@ -531,8 +536,18 @@ class IctOptions:
     template y = −28 (it slides over the buccal fat and platysma in the smile), the
     lips' backs held by the teeth (without it the lips sink into the mouth when the
     corners are pulled and bulge back when the orbicularis squeezes them), the
-    tissue nearly incompressible (κ ≈ 40 μ10, Poisson's ratio ≈ 0.47: a squeezed lip
-    bulges out instead of losing volume) and the ICT muscles (:data:`ICT_MUSCLES`)."""
+    tissue nearly incompressible (κ ≈ 400 μ10, Poisson's ratio ≈ 0.496, soft tissue's
+    measured range: a squeezed lip bulges out instead of losing volume; κ ≈ 40 μ10
+    explained 0.015–0.045 less of the pucker, smile and stretch, ≈ 1200 μ10 no more),
+    the cut rim in front of the ear held above the occlusal level (the parotid and
+    masseteric fascia anchor the risorius and the cheek's fascia; holding it down to
+    template y = −14 pins the lateral cheek and explained 0.05–0.09 less), and the ICT
+    muscles (:data:`ICT_MUSCLES`) with their origins where the flesh is anchored.
+    Freeing more of the flesh (the lips' backs beyond 10 mm from the slit, the cheek
+    above template y = 10, the rim beyond |x| = 50) explained less of the smile and
+    the stretch (the lips' backs: of the pucker too); softer tissue or stronger muscles
+    did not help either (the saturated muscles are limited by where the flesh can go,
+    not by their force)."""
 
     #: Skin spacing at the lips and far from the mouth (it grows linearly between).
     lip_spacing_mm: float = 5.0
@@ -551,6 +566,13 @@ class IctOptions:
     #: Lowest template y of the free band between the jaws at the sides (the generated
     #: face: CHEEK_BAND[0] = −14).
     jaw_free_below_mm: float = -28.0
+    #: Highest template y of that free band (the generated face: CHEEK_BAND[1] = 10);
+    #: above it the cheek's inner surface is held by the maxilla and the zygoma.
+    cheek_free_above_mm: float = CHEEK_BAND[1]
+    #: The cut rim in that band is held by the skull above this template y (None: the
+    #: whole band's rim is free): in front of the ear the parotid and masseteric fascia
+    #: anchor the risorius and the lateral cheek's fascia.
+    rim_held_above_mm: float | None = OCCLUSAL_Y
     #: The cut rim is free (not bone) where |template x| exceeds this: in front of the
     #: ears the skin slides over the parotid and the masseter.
     free_rim_beyond_mm: float = 1e9
@@ -570,11 +592,9 @@ class IctOptions:
     eye_cap_depth_mm: float = 4.0
     materials: dict[str, Material] = field(
         default_factory=lambda: {
-            "fat": Material(
-                mu10_pa=2500.0, mu01_pa=1175.0, kappa_pa=100000.0, density_kg_m3=1040.0
-            ),
+            "fat": Material(mu10_pa=2500.0, mu01_pa=1175.0, kappa_pa=1.0e6, density_kg_m3=1040.0),
             "muscle": Material(
-                mu10_pa=3000.0, mu01_pa=1175.0, kappa_pa=120000.0, density_kg_m3=1040.0
+                mu10_pa=3000.0, mu01_pa=1175.0, kappa_pa=1.2e6, density_kg_m3=1040.0
             ),
         }
     )
@@ -981,7 +1001,11 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
     # The skin over the mandible's body slides over it (buccal fat, platysma): the
     # free band between the jaws reaches options.jaw_free_below_mm down at the sides.
     x_c, y_c = centroid_xy[:, 0], centroid_xy[:, 1]
-    sliding = (np.abs(x_c) > 30.0) & (y_c > options.jaw_free_below_mm) & (y_c < CHEEK_BAND[1])
+    sliding = (
+        (np.abs(x_c) > 30.0)
+        & (y_c > options.jaw_free_below_mm)
+        & (y_c < options.cheek_free_above_mm)
+    )
     inner_regions[sliding] = REGIONS.index("cavity")
     # The lips rest on the dental arches: their backs over the incisors and canines are
     # held (the upper lip by the maxilla, the lower by the mandible), all but a band
@@ -1002,7 +1026,17 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
             wall_faces += [(b, a, a + n_outer), (b, a + n_outer, b + n_outer)]
             mid = 0.5 * (outer_template[a] + outer_template[b])
             lateral = abs(mid[0]) > options.free_rim_beyond_mm
-            if k == mouth or lateral or options.jaw_free_below_mm < mid[1] < CHEEK_BAND[1]:
+            free_band = options.jaw_free_below_mm < mid[1] < options.cheek_free_above_mm
+            rim_held = options.rim_held_above_mm
+            if (
+                k == rim
+                and free_band
+                and rim_held is not None
+                and mid[1] > rim_held
+                and not lateral
+            ):
+                region = REGIONS.index("bone_fixed")
+            elif k == mouth or lateral or free_band:
                 region = REGIONS.index("cavity")
             else:
                 region = REGIONS.index("bone_fixed" if mid[1] > OCCLUSAL_Y else "bone_jaw")
