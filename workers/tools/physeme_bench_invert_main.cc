@@ -2,7 +2,10 @@
 //
 //   physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] [--muscles M]
 //                        [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C]
-//                        [--no-predict] [--output table|json]
+//                        [--no-predict] [--variant default|previous]...
+//                        [--newton-abs-tol N] [--newton-rel-tol R] [--step-tol-mm S]
+//                        [--pcg-rel-tol R] [--chord C] [--model-decrease-tol T]
+//                        [--profile] [--output table|json]
 //
 // For each face-like shell (default 10000 tets; M muscle bands tiling its outer
 // two thirds, 96 markers on a grid 2 mm off the skin) or the model bundle at
@@ -11,22 +14,36 @@
 // jaw opening/slides) is forward-simulated on the SAME mesh (this measures
 // speed, not accuracy: see inverse_test for recovery without inverse crime),
 // σ = S mm Gaussian noise is added per axis, and the sequence is inverted
-// warm-started frame to frame, once per Jacobian policy (inverse::JacobianPolicy:
-// exact, once per frame, reused across frames). Reported per row:
+// warm-started frame to frame, once per option set (--variant, repeatable:
+// "default" = InverseOptions' defaults, "previous" = the earlier defaults,
+// equilibria to 1e-7 N and model_decrease_tolerance 5e-3; default: only
+// "default") and Jacobian policy (inverse::JacobianPolicy: exact, once per
+// frame, reused across frames), in this process, so rows compare on the same
+// machine state. The --newton-*/--step-tol-mm/--pcg-rel-tol/--chord/
+// --model-decrease-tol flags override the "default" set (to explore). Reported per row:
 // marker_rms_mm (RMS over frames and markers of the 3-D error), median and
 // p90 seconds per frame, factor_s (one numeric CHOLMOD factorization of K
 // at a mid-sequence state: the median of samples taken before and, every 10
 // frames, during the runs), frame_over_factor = median / factor_s, mean LM
-// steps and Newton iterations per frame, cold_median_frame_s (C frames each started
+// steps and Newton iterations per frame, the same per warm frame (frame 0,
+// from rest, left out), the median frame, factorization and their ratio in
+// process CPU seconds (cpu_*: robust to other load on the machine),
+// cold_median_frame_s (C frames each started
 // from the rest state instead of the previous frame), peak_mem_mb (peak RSS).
 // With --output json, stdout holds exactly {"rows": [...]}; progress on stderr.
+// --profile (with --bundle): instead, wall time per call of a warm frame's
+// building blocks (assemblies, factorization, solves, marker maps) and the
+// contraction of chord steps from a first-order prediction, as a table.
 #include <sys/resource.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <exception>
+#include <functional>
 #include <random>
 #include <string>
 #include <vector>
@@ -62,11 +79,23 @@ struct Config {
   int cold_frames = 5;
   bool predict = true;
   bool json = false;
+  bool profile = false;
+  // Option sets to measure, each once per policy: "default" (InverseOptions
+  // as they are) and/or "previous" (the earlier defaults: equilibria to
+  // ‖f‖ ≤ 1e-7 N, model_decrease_tolerance 5e-3).
+  std::vector<std::string> variants;
+  double newton_relative_tolerance = -1;  // < 0: the default's.
+  double newton_absolute_tolerance = -1;  // < 0: the default's.
+  double step_tolerance_mm = -1;          // < 0: the default's.
+  double pcg_relative_tolerance = -1;     // < 0: the default's.
+  double model_decrease_tolerance = -1;   // < 0: the default's.
+  double chord_contraction = -1;          // < 0: the default's.
 };
 
 struct Row {
   std::string model;
   std::string jacobian;
+  std::string variant;
   int tets = 0;
   int frames = 0;
   int muscles = 0;
@@ -86,7 +115,18 @@ struct Row {
   double peak_mem_mb = 0;
   double equilibrium_s = 0;   // Mean per warm frame: Newton solves.
   double sensitivity_s = 0;   // Mean per warm frame: dx/dq.
+  double warm_lm_iters = 0;      // Mean per warm frame (frame 0, from rest, left out).
+  double warm_newton_iters = 0;  // Mean per warm frame.
+  double warm_factorizations = 0;  // Mean per warm frame.
+  // The same median and factorization in process CPU seconds (all threads):
+  // far less sensitive than wall time to other processes on a shared machine.
+  double cpu_median_frame_s = 0;
+  double cpu_factor_s = 0;
+  double cpu_frame_over_factor = 0;
 };
+
+// CPU seconds of this process so far, all threads.
+double CpuSeconds() { return static_cast<double>(std::clock()) / CLOCKS_PER_SEC; }
 
 inverse::FaceModel ShellModel(int target_tets, int num_muscles) {
   mesh::FaceShellOptions shell;
@@ -158,6 +198,17 @@ double Percentile(std::vector<double> v, double q) {
   return v[lo] + (pos - lo) * (v[hi] - v[lo]);
 }
 
+// InverseOptions::DefaultNewton before the marker-level equilibrium
+// tolerance (the "previous" variant, and the forward simulation of the
+// observed frames).
+solve::NewtonOptions PreviousNewton() {
+  solve::NewtonOptions o = inverse::InverseOptions::DefaultNewton();
+  o.absolute_tolerance = 1e-7;
+  o.relative_tolerance = 1e-4;
+  o.step_tolerance = 0.0;
+  return o;
+}
+
 std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& name, const Config& cfg) {
   const int n = model.num_muscles();
   std::vector<Eigen::VectorXd> a;
@@ -169,7 +220,8 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
   mesh::NodeMatrix x = inverse::ShardSolver::RestState(model).x;
   mesh::NodeMatrix x_mid;
   {
-    solve::QuasistaticSolver forward(model.assembler(), inverse::InverseOptions::DefaultNewton());
+    // Tight (the inverse's equilibria are looser, see DefaultNewton).
+    solve::QuasistaticSolver forward(model.assembler(), PreviousNewton());
     std::mt19937 rng(7);
     std::normal_distribution<double> noise(0.0, cfg.noise_mm * 1e-3);
     for (int f = 0; f < cfg.frames; ++f) {
@@ -194,9 +246,11 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
   }
   solve::SparseCholesky chol;
   chol.Analyze(k);
-  std::vector<double> factor_times;
+  std::vector<double> factor_times, factor_cpu;
   auto sample_factor = [&]() {
+    const double c0 = CpuSeconds();
     chol.Factorize(k);
+    factor_cpu.push_back(CpuSeconds() - c0);
     factor_times.push_back(chol.factorize_seconds());
   };
   for (int r = 0; r < 3; ++r) sample_factor();
@@ -207,6 +261,7 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
   if (cfg.jacobian == "reuse" || cfg.jacobian == "all")
     policies.push_back(inverse::JacobianPolicy::kReuseAcrossFrames);
   std::vector<Row> rows;
+  for (const std::string& variant : cfg.variants)
   for (inverse::JacobianPolicy policy : policies) {
     const char* policy_name = policy == inverse::JacobianPolicy::kExact          ? "exact"
                               : policy == inverse::JacobianPolicy::kOncePerFrame ? "once_per_frame"
@@ -214,7 +269,23 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     inverse::InverseOptions options;
     options.jacobian_policy = policy;
     options.predict_equilibrium = cfg.predict;
+    if (variant == "previous") {
+      options.newton = PreviousNewton();
+      options.model_decrease_tolerance = 5e-3;
+    } else {
+      if (cfg.newton_relative_tolerance >= 0)
+        options.newton.relative_tolerance = cfg.newton_relative_tolerance;
+      if (cfg.newton_absolute_tolerance > 0)
+        options.newton.absolute_tolerance = cfg.newton_absolute_tolerance;
+      if (cfg.step_tolerance_mm >= 0) options.newton.step_tolerance = 1e-3 * cfg.step_tolerance_mm;
+      if (cfg.pcg_relative_tolerance > 0)
+        options.newton.pcg_relative_tolerance = cfg.pcg_relative_tolerance;
+      if (cfg.chord_contraction >= 0) options.newton.chord_contraction = cfg.chord_contraction;
+      if (cfg.model_decrease_tolerance >= 0)
+        options.model_decrease_tolerance = cfg.model_decrease_tolerance;
+    }
     Row row;
+    row.variant = variant;
     row.model = name;
     row.jacobian = policy_name;
     row.tets = model.mesh().num_tets();
@@ -227,12 +298,19 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     long visible = 0;
     long lm = 0, newton = 0, sens = 0, factors = 0;
     inverse::ShardSolver solver(model, options);
+    std::vector<double> cpu_seconds;
+    double cpu_mark = CpuSeconds();
     solver.Run(frames, std::nullopt, [&](const inverse::FrameResult& r) {
+      const double cpu_frame = CpuSeconds() - cpu_mark;
       // Frame 0 starts from rest (a cold start): keep it out of the warm statistics.
       if (r.frame > 0) {
         seconds.push_back(r.seconds);
+        cpu_seconds.push_back(cpu_frame);
         row.equilibrium_s += r.equilibrium_seconds / (cfg.frames - 1);
         row.sensitivity_s += r.sensitivity_seconds / (cfg.frames - 1);
+        row.warm_lm_iters += static_cast<double>(r.lm_iterations) / (cfg.frames - 1);
+        row.warm_newton_iters += static_cast<double>(r.newton_iterations) / (cfg.frames - 1);
+        row.warm_factorizations += static_cast<double>(r.factorizations) / (cfg.frames - 1);
       }
       if (r.status == inverse::FrameStatus::kConverged) ++row.converged;
       sq += r.marker_rms_mm * r.marker_rms_mm * r.visible_markers;
@@ -246,8 +324,13 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
         std::fprintf(stderr, "  [%s] frame %d: %s, %.3f s, RMS %.3f mm, %d LM, %d Newton\n",
                      policy_name, r.frame, inverse::FrameStatusName(r.status), r.seconds,
                      r.marker_rms_mm, r.lm_iterations, r.newton_iterations);
+      cpu_mark = CpuSeconds();  // The next frame's CPU time starts here.
       return true;
     });
+    row.cpu_median_frame_s = Percentile(cpu_seconds, 0.5);
+    row.cpu_factor_s = Percentile(factor_cpu, 0.5);
+    row.cpu_frame_over_factor =
+        row.cpu_factor_s > 0 ? row.cpu_median_frame_s / row.cpu_factor_s : 0.0;
     row.marker_rms_mm = std::sqrt(sq / std::max(1L, visible));
     row.median_frame_s = Percentile(seconds, 0.5);
     row.p90_frame_s = Percentile(seconds, 0.9);
@@ -272,17 +355,110 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
   return rows;
 }
 
+// --profile: wall time per call of the building blocks of a warm frame, on
+// the model's equilibrium at a mid-sequence state (median of `reps` calls):
+// what the per-frame counts (Newton/chord iterations, sensitivity solves)
+// multiply. Printed as a table on stdout.
+void Profile(const inverse::FaceModel& model, const Config& cfg) {
+  const int n = model.num_muscles();
+  std::vector<Eigen::VectorXd> a;
+  std::vector<Eigen::Vector3d> theta;
+  MakeSequence(std::max(cfg.frames, 2), n, model.jaw_limits(), &a, &theta);
+  const int mid = std::max(cfg.frames, 2) / 2;
+  mesh::NodeMatrix x = inverse::ShardSolver::RestState(model).x;
+  solve::QuasistaticSolver solver(model.assembler(), PreviousNewton());  // Tight.
+  solver.Solve(a[mid], theta[mid], &x);
+  const fem::Assembler& as = model.assembler();
+  fem::StiffnessMatrix k = as.MakeStiffness();
+  Eigen::VectorXd f;
+  solve::SparseCholesky chol;
+  as.Evaluate(x, a[mid], physeme::material::HessianKind::kProjected, nullptr, &k);
+  chol.Analyze(k);
+  chol.Factorize(k);
+  Eigen::MatrixXd unit, jawf;
+  const solve::Sensitivities sens = solver.ComputeSensitivities(x, a[mid], theta[mid]);
+  Eigen::MatrixXd dxdq(sens.dx_da.rows(), n + 3);
+  dxdq << sens.dx_da, sens.dx_dtheta;
+  Eigen::MatrixXd rhs = Eigen::MatrixXd::Random(as.num_free_dofs(), n + 3);
+  Eigen::VectorXd rhs1 = rhs.col(0);
+  Eigen::VectorXd dq = Eigen::VectorXd::Constant(n + 3, 1e-3);
+  const int reps = 5;
+  struct Item { const char* name; std::function<void()> call; };
+  using physeme::material::HessianKind;
+  const std::vector<Item> items = {
+      {"energy+forces (kNone)", [&] { as.Evaluate(x, a[mid], HessianKind::kNone, &f, nullptr); }},
+      {"energy only", [&] { as.Energy(x, a[mid]); }},
+      {"forces+K projected", [&] { as.Evaluate(x, a[mid], HessianKind::kProjected, &f, &k); }},
+      {"K exact", [&] { as.Evaluate(x, a[mid], HessianKind::kExact, nullptr, &k); }},
+      {"K exact + sens terms", [&] { as.EvaluateWithSensitivityTerms(x, a[mid], theta[mid], HessianKind::kExact, &k, &unit, &jawf, false); }},
+      {"factorize", [&] { chol.Factorize(k); }},
+      {"solve 1 rhs", [&] { chol.Solve(rhs1); }},
+      {"solve 42 rhs", [&] { chol.Solve(rhs); }},
+      {"K*v (SpMV upper)", [&] { Eigen::VectorXd y = k.selfadjointView<Eigen::Upper>() * rhs1; (void)y; }},
+      {"ComputeSensitivities", [&] { solver.ComputeSensitivities(x, a[mid], theta[mid]); }},
+      {"marker Positions", [&] { model.markers().Positions(x); }},
+      {"marker ChainRule", [&] { model.markers().ChainRule(x, dxdq); }},
+      {"dx/dq * dq", [&] { Eigen::VectorXd d = dxdq * dq; (void)d; }},
+  };
+  // Chord contraction from a first-order prediction: at frame `mid`'s
+  // equilibrium, K (exact or PSD-projected) is factored; frame mid + d is
+  // predicted as x + (dx/dq) Δq and iterated with chord steps p = K⁻¹ f on
+  // that factor. Printed: ‖f_F‖ and the largest marker error against a tight
+  // equilibrium of frame mid + d, per chord step.
+  const auto& free = model.mesh().free_nodes();
+  for (int d : {1, 3, 6}) {
+    if (mid + d >= static_cast<int>(a.size())) break;
+    mesh::NodeMatrix exact = x;
+    solve::QuasistaticSolver tight(model.assembler());
+    tight.Solve(a[mid + d], theta[mid + d], &exact);
+    const markers::MarkerMatrix m_exact = model.markers().Positions(exact);
+    Eigen::VectorXd dqv(n + 3);
+    dqv << a[mid + d] - a[mid], theta[mid + d] - theta[mid];
+    const Eigen::VectorXd dx = dxdq * dqv;
+    for (HessianKind kind : {HessianKind::kExact, HessianKind::kProjected}) {
+      as.Evaluate(x, a[mid], kind, nullptr, &k);
+      if (!chol.Factorize(k)) continue;
+      mesh::NodeMatrix y = x + Eigen::Map<const mesh::NodeMatrix>(dx.data(), x.rows(), 3);
+      as.ApplyJaw(theta[mid + d], &y);
+      for (int it = 0; it < 8; ++it) {
+        as.Evaluate(y, a[mid + d], HessianKind::kNone, &f, nullptr);
+        const double err =
+            1000 * (model.markers().Positions(y) - m_exact).rowwise().norm().maxCoeff();
+        std::printf("chord %d frames ahead, %s K, step %d: |f| %.3e N, marker error %.5f mm\n", d,
+                    kind == HessianKind::kExact ? "exact" : "projected", it, f.norm(), err);
+        if (!std::isfinite(err) || err > 100) break;
+        const Eigen::VectorXd step = chol.Solve(f);
+        for (size_t j = 0; j < free.size(); ++j)
+          y.row(free[j]) += step.segment<3>(3 * j).transpose();
+      }
+    }
+  }
+  std::printf("%-26s %10s   (%d tets, %d free dofs, %d muscles)\n", "call", "median_s",
+              model.mesh().num_tets(), as.num_free_dofs(), n);
+  for (const Item& it : items) {
+    std::vector<double> t;
+    for (int r = 0; r < reps; ++r) {
+      const auto t0 = std::chrono::steady_clock::now();
+      it.call();
+      t.push_back(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    }
+    std::printf("%-26s %10.4f\n", it.name, Percentile(t, 0.5));
+  }
+}
+
 void PrintTable(const std::vector<Row>& rows) {
-  std::printf("%-10s %-15s %7s %6s %4s %5s %8s %9s %9s %9s %8s %7s %7s %7s %7s %6s %9s %8s %7s %7s\n",
-              "model", "jacobian", "tets", "frames", "mus", "noise", "rms_mm", "median_s", "p90_s",
+  std::printf("%-9s %-10s %-15s %7s %6s %4s %5s %8s %9s %9s %9s %8s %7s %7s %7s %7s %6s %9s %8s %7s %7s %6s %6s %6s %8s %8s %7s\n",
+              "variant", "model", "jacobian", "tets", "frames", "mus", "noise", "rms_mm", "median_s", "p90_s",
               "factor_s", "frm/fac", "lm", "newton", "sens", "factors", "conv", "cold_s", "peak_MB",
-              "eq_s", "sens_s");
+              "eq_s", "sens_s", "w_lm", "w_newt", "w_fac", "cpu_med", "cpu_fac", "cpu_f/f");
   for (const Row& r : rows)
-    std::printf("%-10s %-15s %7d %6d %4d %5.2f %8.3f %9.4f %9.4f %9.4f %8.2f %7.2f %7.2f %7.2f %7.2f %6d %9.4f %8.0f %7.4f %7.4f\n",
-                r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.noise_mm,
+    std::printf("%-9s %-10s %-15s %7d %6d %4d %5.2f %8.3f %9.4f %9.4f %9.4f %8.2f %7.2f %7.2f %7.2f %7.2f %6d %9.4f %8.0f %7.4f %7.4f %6.2f %6.2f %6.2f %8.4f %8.4f %7.2f\n",
+                r.variant.c_str(), r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.noise_mm,
                 r.marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s, r.frame_over_factor,
                 r.lm_iters, r.newton_iters, r.sensitivity_solves, r.factorizations, r.converged,
-                r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s);
+                r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s,
+                r.warm_lm_iters, r.warm_newton_iters, r.warm_factorizations,
+                r.cpu_median_frame_s, r.cpu_factor_s, r.cpu_frame_over_factor);
 }
 
 void PrintJson(const std::vector<Row>& rows) {
@@ -290,16 +466,20 @@ void PrintJson(const std::vector<Row>& rows) {
   for (size_t i = 0; i < rows.size(); ++i) {
     const Row& r = rows[i];
     std::printf(
-        "%s{\"model\":\"%s\",\"jacobian\":\"%s\",\"tets\":%d,\"frames\":%d,\"muscles\":%d,"
+        "%s{\"variant\":\"%s\",\"model\":\"%s\",\"jacobian\":\"%s\",\"tets\":%d,\"frames\":%d,\"muscles\":%d,"
         "\"markers\":%d,\"noise_mm\":%.6g,\"marker_rms_mm\":%.6g,\"median_frame_s\":%.6g,"
         "\"p90_frame_s\":%.6g,\"factor_s\":%.6g,\"frame_over_factor\":%.6g,\"lm_iters\":%.6g,"
         "\"newton_iters\":%.6g,\"sensitivity_solves\":%.6g,\"factorizations\":%.6g,"
         "\"converged\":%d,\"cold_median_frame_s\":%.6g,\"peak_mem_mb\":%.6g,"
-        "\"equilibrium_s\":%.6g,\"sensitivity_s\":%.6g}",
-        i ? "," : "", r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.markers,
+        "\"equilibrium_s\":%.6g,\"sensitivity_s\":%.6g,\"warm_lm_iters\":%.6g,"
+        "\"warm_newton_iters\":%.6g,\"warm_factorizations\":%.6g,"
+        "\"cpu_median_frame_s\":%.6g,\"cpu_factor_s\":%.6g,\"cpu_frame_over_factor\":%.6g}",
+        i ? "," : "", r.variant.c_str(), r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.markers,
         r.noise_mm, r.marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s,
         r.frame_over_factor, r.lm_iters, r.newton_iters, r.sensitivity_solves, r.factorizations,
-        r.converged, r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s);
+        r.converged, r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s,
+        r.warm_lm_iters, r.warm_newton_iters, r.warm_factorizations, r.cpu_median_frame_s,
+        r.cpu_factor_s, r.cpu_frame_over_factor);
   }
   std::printf("]}\n");
 }
@@ -308,7 +488,9 @@ int Usage() {
   std::fprintf(stderr,
                "usage: physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] "
                "[--muscles M] [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C] "
-               "[--no-predict] [--output table|json]\n");
+               "[--no-predict] [--variant default|previous]... [--newton-abs-tol N] "
+               "[--newton-rel-tol R] [--step-tol-mm S] [--pcg-rel-tol R] [--chord C] "
+               "[--model-decrease-tol T] [--profile] [--output table|json]\n");
   return 2;
 }
 
@@ -359,6 +541,30 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "error: --noise-mm needs a number in [0, 100), got '%s'\n", argv[i]);
         return 2;
       }
+    } else if (arg == "--variant" && has_value) {
+      const std::string v = argv[++i];
+      if (v != "default" && v != "previous") {
+        std::fprintf(stderr, "error: --variant is default or previous, got '%s'\n", v.c_str());
+        return 2;
+      }
+      cfg.variants.push_back(v);
+    } else if ((arg == "--newton-rel-tol" || arg == "--newton-abs-tol" || arg == "--step-tol-mm" || arg == "--pcg-rel-tol" ||
+                arg == "--model-decrease-tol" || arg == "--chord") &&
+               has_value) {
+      char* end = nullptr;
+      const double v = std::strtod(argv[++i], &end);
+      if (*end != '\0' || !(v >= 0.0 && v < 1.0)) {
+        std::fprintf(stderr, "error: %s needs a number in [0, 1), got '%s'\n", arg.c_str(), argv[i]);
+        return 2;
+      }
+      (arg == "--newton-rel-tol"   ? cfg.newton_relative_tolerance
+       : arg == "--newton-abs-tol" ? cfg.newton_absolute_tolerance
+       : arg == "--step-tol-mm"    ? cfg.step_tolerance_mm
+       : arg == "--pcg-rel-tol"    ? cfg.pcg_relative_tolerance
+       : arg == "--chord"          ? cfg.chord_contraction
+                                   : cfg.model_decrease_tolerance) = v;
+    } else if (arg == "--profile") {
+      cfg.profile = true;
     } else if (arg == "--no-predict") {
       cfg.predict = false;
     } else if (arg == "--bundle" && has_value) {
@@ -380,11 +586,20 @@ int main(int argc, char** argv) {
     }
   }
   if (cfg.sizes.empty() && cfg.bundle.empty()) cfg.sizes = {10000};
+  if (cfg.variants.empty()) cfg.variants = {"default"};
+  if (cfg.profile && cfg.bundle.empty()) {
+    std::fprintf(stderr, "error: --profile needs --bundle\n");
+    return 2;
+  }
   std::vector<Row> rows;
   try {
     if (!cfg.bundle.empty()) {
       const physeme::model::LoadedBundle loaded = physeme::model::ReadBundle(cfg.bundle);
       const inverse::FaceModel model = inverse::FaceModel::FromBundle(loaded.bundle);
+      if (cfg.profile) {
+        Profile(model, cfg);
+        return 0;
+      }
       for (Row& r : Measure(model, "bundle", cfg)) rows.push_back(r);
     }
     for (int n : cfg.sizes) {

@@ -514,24 +514,42 @@ TEST_F(InverseTest, HeadMotionIsRemovedBeforeTheFit) {
 TEST_F(InverseTest, ResumesFromAnyCommittedState) {
   const Truth truth = MakeTruth(4);
   const std::vector<MarkerFrame> frames = AddNoise(Simulate(coarse_, truth), 0.2e-3, 0.0, 9);
-  ShardSolver whole(coarse_);
-  std::vector<FrameResult> all;
-  std::optional<InverseState> after_two;
-  int count = 0;
-  whole.Run(frames, std::nullopt, [&](const FrameResult& r) {
-    all.push_back(r);
-    if (++count == 2) after_two = whole.state();
-    return true;
-  });
-  ShardSolver resumed(coarse_);
-  std::vector<FrameResult> tail;
-  const std::vector<MarkerFrame> rest(frames.begin() + 2, frames.end());
-  const InverseState final_state =
-      resumed.Run(rest, after_two, [&](const FrameResult& r) { tail.push_back(r); return true; });
-  ASSERT_EQ(tail.size(), 2u);
-  for (int f = 0; f < 2; ++f)
-    EXPECT_LT((tail[f].activations - all[2 + f].activations).cwiseAbs().maxCoeff(), 1e-6);
-  EXPECT_LT((final_state.activations - whole.state().activations).cwiseAbs().maxCoeff(), 1e-6);
+  // A shard resumed from the state committed after frame 2 repeats the
+  // continuous run's frames 3 and 4 up to what the equilibrium tolerance
+  // leaves open: the resumed solver starts without the continuous one's
+  // carried LM radius, cached factorization and Hessian choice, so its
+  // equilibria differ within the Newton tolerance. With tight equilibria
+  // that is 1e-6 in the activations; with the default (inexact, marker-level)
+  // equilibria 1e-3, a tenth of the smallest posterior std of an observable
+  // activation here (~0.011 at 0.5 mm noise).
+  for (const bool tight : {true, false}) {
+    SCOPED_TRACE(tight ? "tight equilibria" : "default equilibria");
+    InverseOptions options;
+    if (tight) options.newton.absolute_tolerance = 1e-7;
+    const double tolerance = tight ? 1e-6 : 1e-3;
+    ShardSolver whole(coarse_, options);
+    std::vector<FrameResult> all;
+    std::optional<InverseState> after_two;
+    int count = 0;
+    whole.Run(frames, std::nullopt, [&](const FrameResult& r) {
+      all.push_back(r);
+      if (++count == 2) after_two = whole.state();
+      return true;
+    });
+    ShardSolver resumed(coarse_, options);
+    std::vector<FrameResult> tail;
+    const std::vector<MarkerFrame> rest(frames.begin() + 2, frames.end());
+    const InverseState final_state =
+        resumed.Run(rest, after_two, [&](const FrameResult& r) { tail.push_back(r); return true; });
+    ASSERT_EQ(tail.size(), 2u);
+    for (int f = 0; f < 2; ++f) {
+      EXPECT_EQ(tail[f].status, FrameStatus::kConverged);
+      EXPECT_LT((tail[f].activations - all[2 + f].activations).cwiseAbs().maxCoeff(), tolerance);
+      EXPECT_NEAR(tail[f].marker_rms_mm, all[2 + f].marker_rms_mm, 1e-2 * all[2 + f].marker_rms_mm);
+    }
+    EXPECT_LT((final_state.activations - whole.state().activations).cwiseAbs().maxCoeff(),
+              tolerance);
+  }
   // Stop early from the callback.
   ShardSolver stopping(coarse_);
   int seen = 0;

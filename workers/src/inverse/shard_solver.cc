@@ -24,9 +24,16 @@ double Since(Clock::time_point t0) {
 
 solve::NewtonOptions InverseOptions::DefaultNewton() {
   solve::NewtonOptions o;
-  // The flesh's stiffness is ~10³–10⁴ N/m per node, so 1e-4 of a ~1 N start
-  // residual leaves ≪ 1 µm of marker error.
-  o.absolute_tolerance = 1e-7;
+  // Equilibria only need to be as exact as the markers they are read at
+  // (their noise is ~0.5 mm): ‖f_F‖₂ ≤ 3e-2 N (over all free dofs) leaves
+  // ≪ 0.01 mm of marker error (final residuals of 1e-2–3e-2 N gave the same
+  // marker RMS on the generated face as 1e-7 N). The earlier 1e-7 N cost
+  // 1–2 more Newton iterations per trial point plus 1–2 per frame to
+  // re-tighten the start point; with 3e-2 N a warm frame's start point costs one force
+  // evaluation. The relative 1e-4 keeps cold starts (~10³ N start residuals)
+  // as tight as before. A resumed shard then repeats a continuous one to
+  // ~1e-4 in the activations instead of 1e-6 (see ResumesFromAnyCommittedState).
+  o.absolute_tolerance = 3e-2;
   o.relative_tolerance = 1e-4;
   o.linear_solver = solve::LinearSolverType::kPcgWithPreviousFactor;
   // The inverse never reads Sensitivities::indefinite_tets: skip its

@@ -210,7 +210,12 @@ NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
       bool solved = false;
       if (options_.linear_solver == LinearSolverType::kPcgWithPreviousFactor && have_factor_) {
         const auto t = Clock::now();
-        const int it = Pcg(f, options_.pcg_relative_tolerance * residual, &step);
+        // Inexact Newton: the linear residual f − K p is (to first order)
+        // the force after the step, so solving below half the Newton
+        // tolerance buys nothing.
+        const double target =
+            std::max(options_.pcg_relative_tolerance * residual, 0.5 * tolerance);
+        const int it = Pcg(f, target, &step);
         s.linear_solve_seconds += SecondsSince(t);
         s.pcg_iterations += std::abs(it);
         solved = it > 0;

@@ -40,6 +40,8 @@ def _run_json(args: list[str]) -> dict[str, Any]:
 
 
 INVERT_COLUMNS = (
+    "variant",
+    "jacobian",
     "tets",
     "frames",
     "noise_mm",
@@ -48,8 +50,11 @@ INVERT_COLUMNS = (
     "p90_frame_s",
     "factor_s",
     "frame_over_factor",
+    "cpu_frame_over_factor",
     "lm_iters",
     "newton_iters",
+    "warm_lm_iters",
+    "warm_newton_iters",
     "cold_median_frame_s",
     "peak_mem_mb",
 )
@@ -90,16 +95,32 @@ def invert_command(
     ] = None,
     frames: Annotated[int, typer.Option(min=2, help="Frames of the speech-like sequence.")] = 120,
     jacobian: Annotated[str, typer.Option(help="exact, once, reuse or all.")] = "reuse",
+    variant: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--variant",
+            help="Option sets to measure, in one run (repeatable): 'default' (the inverse's "
+            "defaults) and/or 'previous' (the earlier equilibrium tolerance 1e-7 N and LM "
+            "model-decrease tolerance 5e-3), for a before/after on the same machine state.",
+        ),
+    ] = None,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
     ),
     json_out: Annotated[Path | None, typer.Option(help="Also write the JSON to this file.")] = None,
 ) -> None:
     """Inverse per frame on a warm-started speech-like sequence: median/p90 seconds per
-    frame, as a multiple of one factorization (goal ≤ 2.0), LM and Newton iterations,
-    cold vs warm start, peak memory. Each size runs in its own process."""
+    frame, as a multiple of one factorization (goal ≤ 2.0), LM and Newton iterations
+    (over all frames, and per warm frame), cold vs warm start, peak memory, per option
+    set (--variant). Each size runs in its own process."""
     binary = str(find_executable("physeme-bench-invert"))
+    variants = variant or ["default"]
+    for v in variants:
+        if v not in ("default", "previous"):
+            raise typer.BadParameter(f"--variant is 'default' or 'previous', got {v!r}")
     common = ["--frames", str(frames), "--jacobian", jacobian, "--output", "json"]
+    for v in variants:
+        common += ["--variant", v]
     runs = (
         [["--bundle", str(bundle)]]
         if bundle

@@ -52,10 +52,17 @@
 // cost 2–4 rejected trial points wherever the problem needs damping.
 //
 // Cost per warm frame on the generated face (26.6k tets, 39 muscles, see
-// physeme-bench-invert): ~2–3 LM steps; with kExact each accepted step costs
-// a sensitivity solve (≈ 2–3 factorizations' worth: the exact stiffness,
-// unit-activation forces, K_FJ, factor, blocked solve), each trial point an
-// equilibrium solve (~2–3 Newton or chord iterations).
+// physeme-bench-invert; 30 frames, 0.5 mm noise): with kReuseAcrossFrames
+// ~1.5 LM steps, ~4 Newton iterations (each: exact K assembly ≈ 0.7
+// factorizations, a few PCG iterations on the cached factorization, force
+// evaluations ≈ 0.17 factorizations each) and a sensitivity solve every ~3
+// frames (exact K with the unit-activation forces and K_FJ, factorization,
+// 42-column solve ≈ 3 factorizations): ~6 factorizations' worth per frame
+// (earlier defaults: ~14). Equilibria are solved to marker accuracy
+// (DefaultNewton), not to round-off. Chord steps on the cached
+// factorization do not contract here (a trial point's first-order
+// prediction is 0.1–0.5 mm off in the markers, and the exact K of this
+// face is close to singular), so Newton steps with K do the work.
 //
 // Frames warm-start from the previous good frame's (a, θ, x). A frame that
 // fails (status other than kConverged) is reported and leaves the state
@@ -129,9 +136,12 @@ struct InverseOptions {
   // Also stop when, at an accepted iterate, the Gauss-Newton step on the
   // coordinates not held on a bound would lower the cost by at most this
   // fraction (tested on the linear model, so it costs no trial point). The
-  // cost is noise-level at the solution: 5e-3 of it moves the marker RMS by
-  // 0.25 %. 0 = only Ceres' tests.
-  double model_decrease_tolerance = 5e-3;
+  // cost is noise-level at the solution: 2e-2 of it bounds the change of the
+  // marker RMS by ~1 % (measured on the generated face, 12 frames: +0.2 %
+  // against 5e-3, the earlier default, at 1.4 instead of 1.9 LM steps per
+  // warm frame).
+  // 0 = only Ceres' tests.
+  double model_decrease_tolerance = 2e-2;
   double gradient_tolerance = 1e-10;
   double parameter_tolerance = 1e-8;
   // LM radius after Reset, and the cap of the radius carried from round to
@@ -148,8 +158,10 @@ struct InverseOptions {
   // kReuseAcrossFrames only (see there).
   int max_jacobian_age_frames = 4;
   int refresh_after_lm_iterations = 2;  // LM steps (FrameResult::lm_iterations).
-  // Newton for the equilibria. The default uses PCG preconditioned by the
-  // cached factorization (the sensitivity one at the current iterate), and
+  // Newton for the equilibria. The default solves them to ‖f_F‖ ≤ 3e-2 N or
+  // 1e-4 of the start residual (marker accuracy, see DefaultNewton), uses
+  // PCG preconditioned by the cached factorization (the sensitivity one at
+  // the current iterate), and
   // does not count indefinite tets in the sensitivity solves
   // (count_indefinite_tets = false; the inverse never reads that count), and
   // takes chord steps with that factorization first (chord_contraction = 0.5).

@@ -73,7 +73,9 @@ struct NewtonOptions {
   bool exact_hessian_near_solution = true;
   // How Newton systems are solved.
   LinearSolverType linear_solver = LinearSolverType::kCholesky;
-  // PCG: relative residual target per Newton system (inexact Newton).
+  // PCG: relative residual target per Newton system (inexact Newton); the
+  // target is never below half the Newton tolerance (the linear residual is
+  // the next force to first order, so a tighter solve buys nothing).
   double pcg_relative_tolerance = 1e-3;
   // PCG: iterations before falling back to a fresh factorization.
   int pcg_max_iterations = 60;
