@@ -81,6 +81,20 @@ def _slit_pairs(face: ModelBundle) -> list[tuple[int, int]]:
     return pairs
 
 
+def _lip_vertices(face: ModelBundle) -> list[int]:
+    """Skin vertices of the lips away from the mouth corners.
+
+    Within two surface edge rings of a corner (|x| > ~13 mm on this coarse face)
+    upper and lower lip are one surface and self contact is off there (contact.h,
+    exclusion_rings).
+    """
+    nodes = face.nodes_m
+    skin = np.unique(face.skin_triangles)
+    return [
+        int(v) for v in skin if abs(nodes[v, 0]) < 0.013 and abs(nodes[v, 1]) < 0.008
+    ]
+
+
 def _depth_inside_flesh(face: ModelBundle, x: FloatArray, vertices: list[int]) -> float:
     """Deepest a vertex lies inside a deformed tet it is not a node of (m, ≥ 0).
 
@@ -115,22 +129,21 @@ def _depth_inside_flesh(face: ModelBundle, x: FloatArray, vertices: list[int]) -
     return worst
 
 
+def _lip_press(face: ModelBundle, frames: int = 3) -> tuple[FloatArray, FloatArray]:
+    """(activations, jaw) of lips pressed together: orbicularis oris and mentalis
+    ramped to 1 while the jaw closes past rest."""
+    a = _activation(face, frames, {"orbicularis_oris": 1.0, "mentalis": 1.0})
+    a *= np.linspace(1 / 3, 1.0, frames)[:, None]
+    jaw = np.zeros((frames, 3))
+    jaw[:, 0] = np.linspace(-0.01, -0.03, frames)
+    return a, jaw
+
+
 def test_lips_pressed_together_interpenetrate_only_without_contact(
     face_worker: WorkerProcess, small_face: ModelBundle
 ) -> None:
-    nodes = small_face.nodes_m
-    skin = np.unique(small_face.skin_triangles)
-    # Lip vertices away from the mouth corners: within two surface edge rings
-    # of a corner (|x| > ~13 mm on this coarse face) upper and lower lip are
-    # one surface and self contact is off (contact.h, exclusion_rings).
-    lips = [
-        int(v) for v in skin if abs(nodes[v, 0]) < 0.013 and abs(nodes[v, 1]) < 0.008
-    ]
-    frames = 3
-    a = _activation(small_face, frames, {"orbicularis_oris": 1.0, "mentalis": 1.0})
-    a *= np.linspace(1 / 3, 1.0, frames)[:, None]
-    jaw = np.zeros((frames, 3))
-    jaw[:, 0] = np.linspace(-0.01, -0.03, frames)  # Closing the jaw past rest.
+    lips = _lip_vertices(small_face)
+    a, jaw = _lip_press(small_face)
 
     def depth(contact: Contact | None) -> tuple[float, float]:
         result = run_forward(

@@ -242,6 +242,17 @@ def test_task_request_carries_markers_settings_and_warm_start() -> None:
     )
     assert request.settings.newton.max_iterations == 12
     assert list(request.warm_start.activations) == pytest.approx([0.1, 0.2])
+    assert not request.settings.HasField("contact")  # The flesh alone by default.
+
+
+def test_the_contact_option_puts_lip_and_teeth_contact_in_the_request() -> None:
+    settings = inverse_settings({"contact": True})
+    request = dataclasses.replace(
+        make_task(first=0, commit_start=0, end=2), settings=settings
+    ).request()
+    assert request.settings.HasField("contact")
+    assert request.settings.contact.self_contact and request.settings.contact.teeth
+    assert "contact" not in inverse_settings({"contact": False})
 
 
 def test_prepare_shard_task_resumes_after_the_last_usable_committed_frame(

@@ -236,11 +236,16 @@ bool DynamicSolver::FactorWithContact(const std::vector<contact::HessianBlock>& 
 
 solve::Sensitivities DynamicSolver::ComputeStaticSensitivities(const mesh::NodeMatrix& x,
                                                                const Eigen::VectorXd& activations,
-                                                               const Eigen::Vector3d& theta) {
+                                                               const Eigen::Vector3d& theta,
+                                                               const Eigen::MatrixXd* obstacle_jaw_forces) {
   const auto start = Clock::now();
   assembler_.CheckInputs(x, activations);
   if (!theta.allFinite())
     throw std::invalid_argument("DynamicSolver::ComputeStaticSensitivities: θ is not finite");
+  if (obstacle_jaw_forces && (obstacle_jaw_forces->rows() != assembler_.num_free_dofs() ||
+                              obstacle_jaw_forces->cols() != 3 || !obstacle_jaw_forces->allFinite()))
+    throw std::invalid_argument(
+        "DynamicSolver::ComputeStaticSensitivities: obstacle_jaw_forces must be finite, #free dofs × 3");
   const bool count = options_.newton.count_indefinite_tets;
   solve::Sensitivities out;
   const std::vector<int>& free_index = assembler_.free_index();
@@ -293,6 +298,7 @@ solve::Sensitivities DynamicSolver::ComputeStaticSensitivities(const mesh::NodeM
   Eigen::MatrixXd rhs(assembler_.num_free_dofs(), m + 3);
   rhs.leftCols(m) = unit_forces;
   rhs.rightCols(3) = jaw_forces;
+  if (obstacle_jaw_forces) rhs.rightCols(3) += *obstacle_jaw_forces;
   const Eigen::MatrixXd solution = cholesky_.Solve(rhs);  // One blocked solve.
   const mesh::TetMesh& mesh = assembler_.mesh();
   out.dx_da = Eigen::MatrixXd::Zero(3 * mesh.num_nodes(), m);

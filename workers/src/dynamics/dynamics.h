@@ -105,13 +105,15 @@ class DynamicSolver {
   // is not positive definite, the projected ones and `approximate` is set)
   // and one blocked solve, as solve::QuasistaticSolver::ComputeSensitivities
   // (same layout: #nodes·3 rows, jaw rows = ∂x_J/∂θ, fixed rows zero). The
-  // obstacles are held where they are: a pose that moves with θ (teeth, an
-  // object on the jaw) contributes no term. Throws std::invalid_argument on
-  // wrong sizes or non-finite input; leaves the factorization for the next
-  // Step's pattern (values are refilled there).
+  // obstacles are held where they are: an obstacle whose pose moves with θ
+  // (teeth, an object on the jaw) adds its −∂²E_c/∂x_F∂θ, which the caller
+  // passes as `obstacle_jaw_forces` (#free dofs × 3; null = none). Throws
+  // std::invalid_argument on wrong sizes or non-finite input; leaves the
+  // factorization for the next Step's pattern (values are refilled there).
   solve::Sensitivities ComputeStaticSensitivities(const mesh::NodeMatrix& x,
                                                   const Eigen::VectorXd& activations,
-                                                  const Eigen::Vector3d& theta);
+                                                  const Eigen::Vector3d& theta,
+                                                  const Eigen::MatrixXd* obstacle_jaw_forces = nullptr);
 
   const mesh::NodeMatrix& positions() const { return x_; }
   const mesh::NodeMatrix& velocity() const { return v_; }

@@ -58,4 +58,13 @@ Eigen::Matrix3d JawJacobian(const JawFrame& frame, const Eigen::Vector3d& theta,
   return j;
 }
 
+Eigen::Isometry3d JawTransform(const JawFrame& frame, const Eigen::Vector3d& theta) {
+  const Eigen::Vector3d origin = JawPosition(frame, theta, Eigen::Vector3d::Zero());
+  Eigen::Isometry3d out = Eigen::Isometry3d::Identity();
+  for (int k = 0; k < 3; ++k)
+    out.linear().col(k) = JawPosition(frame, theta, Eigen::Vector3d::Unit(k)) - origin;
+  out.translation() = origin;
+  return out;
+}
+
 }  // namespace physeme::fem

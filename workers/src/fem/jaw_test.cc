@@ -35,6 +35,16 @@ TEST(JawTest, RestPoseIsIdentityAndMotionIsRigid) {
   EXPECT_NEAR((JawPosition(f, theta, a) - JawPosition(f, theta, b)).norm(), (a - b).norm(), 1e-14);
 }
 
+TEST(JawTest, TransformIsTheRigidMotionOfEveryPoint) {
+  const JawFrame f = Frame();
+  const Eigen::Vector3d theta(0.2, 0.004, -0.002);
+  const Eigen::Isometry3d t = JawTransform(f, theta);
+  EXPECT_LT((t.linear().transpose() * t.linear() - Eigen::Matrix3d::Identity()).norm(), 1e-14);
+  EXPECT_NEAR(t.linear().determinant(), 1.0, 1e-14);
+  for (const Eigen::Vector3d& p : {Eigen::Vector3d(0.01, -0.03, 0.06), Eigen::Vector3d(-0.02, -0.05, 0.04)})
+    EXPECT_LT((t * p - JawPosition(f, theta, p)).norm(), 1e-15);
+}
+
 TEST(JawTest, CondylesSlideByTheirOwnParameterToFirstOrder) {
   const JawFrame f = Frame();
   const Eigen::Vector3d left = f.tmj_point + 0.5 * f.condyle_distance * f.tmj_axis;

@@ -1,2 +1,2 @@
-target_sources(physeme PRIVATE face_model.cc shard_solver.cc)
+target_sources(physeme PRIVATE contact_equilibrium.cc face_model.cc shard_solver.cc)
 physeme_test(inverse_test inverse_test.cc)

@@ -12,6 +12,8 @@
 #include "physeme/inverse/face_model.h"
 #include "physeme/model/anatomy_spec.h"
 #include "physeme/model/builder.h"
+#include "inverse/contact_equilibrium.h"
+#include "physeme/fem/jaw.h"
 #include "physeme/inverse/shard_solver.h"
 #include "physeme/mesh/generators.h"
 #include "physeme/solve/newton.h"
@@ -290,6 +292,114 @@ TEST_F(InverseTest, FrameJacobianMatchesFiniteDifferencesOfReSolvedEquilibria) {
     EXPECT_LE(rel, 1e-5) << "column " << k;
     std::printf("  d markers / d q[%d]: |J| = %.4g, rel. error vs central FD = %.2e\n", k,
                 fd.norm(), rel);
+  }
+}
+
+// A closed axis-aligned box (outward counter-clockwise faces).
+contact::RigidMesh Box(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
+  Eigen::Matrix<double, Eigen::Dynamic, 3> v(8, 3);
+  for (int i = 0; i < 8; ++i)
+    v.row(i) << (i & 1 ? hi : lo).x(), (i & 2 ? hi : lo).y(), (i & 4 ? hi : lo).z();
+  Eigen::Matrix<int, Eigen::Dynamic, 3> f(12, 3);
+  f << 0, 2, 1, 1, 2, 3, 4, 5, 6, 5, 7, 6,  // z = lo, z = hi
+      0, 1, 4, 1, 5, 4, 2, 6, 3, 3, 6, 7,  // y = lo, y = hi
+      0, 4, 2, 2, 4, 6, 1, 3, 5, 3, 7, 5;  // x = lo, x = hi
+  return contact::RigidMesh("box", v, f);
+}
+
+// The frame Jacobian with contact: "lower teeth" (a 12 mm box moving with the
+// jaw) pressed 0.6 mm into the lower front skin, against central differences
+// of re-solved contact equilibria. Without the teeth's own motion in dx/dθ
+// the jaw columns are far off (the test sees that term).
+TEST_F(InverseTest, FrameJacobianWithMovingTeethContactMatchesFiniteDifferences) {
+  Eigen::VectorXd a(kMuscles);
+  a << 0.3, 0.45, 0.2, 0.35;
+  const Eigen::Vector3d theta(0.02, 0.0005, -0.0005);
+  const mesh::TetMesh& mesh = coarse_.mesh();
+  const mesh::NodeMatrix& rest = mesh.rest_positions();
+  // The free skin vertex farthest forward below the mouth height.
+  int front = -1;
+  for (int v : mesh.free_nodes())
+    if (rest(v, 1) < -0.02 && rest(v, 1) > -0.06 && (front < 0 || rest(v, 2) > rest(front, 2))) front = v;
+  ASSERT_GE(front, 0);
+  // A box whose back face lies 0.6 mm behind where that vertex is at (a, θ)
+  // without contact (placed in the jaw's rest frame so that the jaw's motion
+  // brings it there).
+  const Eigen::Isometry3d at_theta = fem::JawTransform(coarse_.assembler().jaw(), theta);
+  mesh::NodeMatrix free_shape = rest;
+  solve::QuasistaticSolver flesh(coarse_.assembler(), Tight());
+  ASSERT_EQ(flesh.Solve(a, theta, &free_shape).status, solve::NewtonStatus::kConverged);
+  const Eigen::Vector3d p = free_shape.row(front).transpose();
+  const Eigen::Vector3d lo(p.x() - 0.006, p.y() - 0.006, p.z() - 0.0006);
+  const contact::RigidMesh placed = Box(lo, lo + Eigen::Vector3d(0.012, 0.012, 0.012));
+  Eigen::Matrix<double, Eigen::Dynamic, 3> v = placed.vertices();
+  for (int i = 0; i < v.rows(); ++i) v.row(i) = (at_theta.inverse() * v.row(i).transpose()).transpose();
+  auto make = [&](const solve::NewtonOptions& newton) {
+    Teeth teeth;
+    teeth.lower = std::make_unique<contact::RigidMesh>("lower teeth", v, placed.triangles());
+    return std::make_unique<ContactEquilibrium>(coarse_, mesh.surface_triangles(),
+                                                contact::ContactOptions{}, std::move(teeth), newton);
+  };
+  InverseOptions options;
+  options.newton = Tight();
+  auto equilibrium = make(Tight());
+  ContactEquilibrium* contact_equilibrium = equilibrium.get();
+  ShardSolver solver(coarse_, options, std::move(equilibrium));
+  mesh::NodeMatrix x = solver.state().x;
+  const MarkerResponse r = solver.Respond(a, theta, &x);
+  ASSERT_TRUE(r.ok) << r.newton.message;
+  EXPECT_FALSE(r.approximate);
+  ASSERT_GT(contact_equilibrium->last_contact().active, 0);
+  EXPECT_GT(contact_equilibrium->last_contact().max_penetration, 0.0);
+  std::printf("  contact: %d active, max penetration %.3f mm\n",
+              contact_equilibrium->last_contact().active,
+              1e3 * contact_equilibrium->last_contact().max_penetration);
+  const Eigen::MatrixXd moving = contact_equilibrium->MovingTeethForces(x, theta);
+  ASSERT_GT(moving.norm(), 0.0);
+
+  auto fd_equilibrium = make(Tight());
+  auto markers_at = [&](const Eigen::VectorXd& aa, const Eigen::Vector3d& tt) {
+    mesh::NodeMatrix xx = x;
+    const solve::NewtonSummary s = fd_equilibrium->Solve(aa, tt, &xx);
+    EXPECT_EQ(s.status, solve::NewtonStatus::kConverged) << s.message;
+    const markers::MarkerMatrix m = coarse_.markers().Positions(xx);
+    return Eigen::VectorXd(Eigen::Map<const Eigen::VectorXd>(m.data(), m.size()));
+  };
+  // The jaw columns without the teeth's own motion: the same sensitivities
+  // with the box held where it is at θ.
+  contact::SurfaceContact held(mesh, mesh.surface_triangles(), contact::ContactOptions{});
+  held.SetObstacles({{&placed, Eigen::Isometry3d::Identity(), false, nullptr}});
+  dynamics::DynamicsOptions static_options;
+  static_options.integrator = dynamics::Integrator::kStatic;
+  static_options.newton = Tight();
+  dynamics::DynamicSolver held_solver(
+      coarse_.assembler(), dynamics::LumpedMass(mesh, std::vector<double>(mesh.num_materials(), 1040.0)),
+      static_options, &held);
+  const solve::Sensitivities without = held_solver.ComputeStaticSensitivities(x, a, theta);
+  ASSERT_TRUE(without.ok);
+  const Eigen::MatrixXd without_jacobian = coarse_.markers().ChainRule(x, without.dx_dtheta);
+
+  const double steps[kMuscles + 3] = {1e-4, 1e-4, 1e-4, 1e-4, 1e-5, 1e-6, 1e-6};
+  for (int k = 0; k < kMuscles + 3; ++k) {
+    Eigen::VectorXd ap = a, am = a;
+    Eigen::Vector3d tp = theta, tm = theta;
+    if (k < kMuscles) {
+      ap(k) += steps[k];
+      am(k) -= steps[k];
+    } else {
+      tp(k - kMuscles) += steps[k];
+      tm(k - kMuscles) -= steps[k];
+    }
+    const Eigen::VectorXd fd = (markers_at(ap, tp) - markers_at(am, tm)) / (2 * steps[k]);
+    const double rel = (r.jacobian.col(k) - fd).norm() / fd.norm();
+    EXPECT_LE(rel, 1e-5) << "column " << k;
+    std::printf("  d markers / d q[%d]: |J| = %.4g, rel. error vs central FD = %.2e", k, fd.norm(), rel);
+    if (k == kMuscles) {  // The opening moves the box most.
+      const double held_rel = (without_jacobian.col(0) - fd).norm() / fd.norm();
+      EXPECT_GT(held_rel, 1e-3) << "the teeth's motion should matter for the opening column";
+      std::printf(" (teeth held still: %.2e)", held_rel);
+    }
+    std::printf("\n");
   }
 }
 

@@ -91,10 +91,10 @@ const char* FrameStatusName(FrameStatus status) {
 // The equilibrium shared by the residual blocks of one frame's problem.
 
 struct ShardSolver::Impl {
-  Impl(const FaceModel& model, const solve::NewtonOptions& newton)
-      : model(model), solver(model.assembler(), newton) {}
+  Impl(const FaceModel& model, std::unique_ptr<Equilibrium> equilibrium)
+      : model(model), solver(std::move(equilibrium)) {}
   const FaceModel& model;
-  solve::QuasistaticSolver solver;
+  std::unique_ptr<Equilibrium> solver;
   // dx/dq (#nodes·3 × (#muscles + 3)) kept for kOncePerFrame/kReuseAcrossFrames;
   // empty = compute at the next Jacobian evaluation.
   Eigen::MatrixXd dx_dq;
@@ -113,7 +113,7 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
  public:
   // `dx_dq` caches the sensitivities between Jacobian evaluations (and
   // frames); kExact ignores it.
-  FrameEvaluation(const FaceModel& model, solve::QuasistaticSolver* solver, JacobianPolicy policy,
+  FrameEvaluation(const FaceModel& model, Equilibrium* solver, JacobianPolicy policy,
                   bool predict, Eigen::MatrixXd* dx_dq, double* a, double* theta,
                   const mesh::NodeMatrix& x_start)
       : model_(model), solver_(solver), policy_(policy), predict_(predict), dx_dq_(dx_dq), a_(a),
@@ -231,7 +231,7 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
   }
 
   const FaceModel& model_;
-  solve::QuasistaticSolver* solver_;
+  Equilibrium* solver_;
   JacobianPolicy policy_;
   bool predict_;
   Eigen::MatrixXd* dx_dq_;
@@ -456,7 +456,8 @@ class ActiveSetMonitor final : public ceres::IterationCallback {
 
 // ---------------------------------------------------------------------------
 
-ShardSolver::ShardSolver(const FaceModel& model, InverseOptions options)
+ShardSolver::ShardSolver(const FaceModel& model, InverseOptions options,
+                         std::unique_ptr<Equilibrium> equilibrium)
     : model_(model), options_(std::move(options)) {
   std::string why;
   if (!options_.IsValid(&why)) throw std::invalid_argument("InverseOptions: " + why);
@@ -466,7 +467,8 @@ ShardSolver::ShardSolver(const FaceModel& model, InverseOptions options)
                                 std::to_string(options_.marker_weights.size()) +
                                 " entries, the model " + std::to_string(model.num_markers()) +
                                 " markers");
-  impl_ = std::make_unique<Impl>(model, options_.newton);
+  if (!equilibrium) equilibrium = std::make_unique<FleshEquilibrium>(model.assembler(), options_.newton);
+  impl_ = std::make_unique<Impl>(model, std::move(equilibrium));
   const markers::MarkerSet& set = model.markers();
   const markers::MarkerMatrix rest = set.Positions(model.mesh().rest_positions());
   const bool head_frame = static_cast<int>(set.rigid_indices().size()) >= options_.head_pose.min_markers;
@@ -509,15 +511,16 @@ void ShardSolver::Reset(const InverseState& state) {
   state_.activations = state.activations.cwiseMax(0.0).cwiseMin(1.0);
   state_.jaw = state.jaw.cwiseMax(model_.jaw_limits().lower).cwiseMin(model_.jaw_limits().upper);
   state_.x = state.x;
+  impl_->solver->WarmStart(state_.activations, state_.jaw, state_.x);
 }
 
 MarkerResponse ShardSolver::Respond(const Eigen::VectorXd& activations, const Eigen::Vector3d& jaw,
                                     mesh::NodeMatrix* x) {
   model_.assembler().CheckInputs(*x, activations);
   MarkerResponse out;
-  out.newton = impl_->solver.Solve(activations, jaw, x);
+  out.newton = impl_->solver->Solve(activations, jaw, x);
   if (out.newton.status != solve::NewtonStatus::kConverged) return out;
-  const solve::Sensitivities s = impl_->solver.ComputeSensitivities(*x, activations, jaw);
+  const solve::Sensitivities s = impl_->solver->ComputeSensitivities(*x, activations, jaw);
   if (!s.ok) return out;
   const int n = model_.num_muscles();
   Eigen::MatrixXd dx_dq(s.dx_da.rows(), n + 3);
@@ -597,7 +600,7 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
     impl_->dx_dq_age = 0;
     impl_->refresh = false;
   }
-  FrameEvaluation evaluation(model_, &impl_->solver, options_.jacobian_policy,
+  FrameEvaluation evaluation(model_, impl_->solver.get(), options_.jacobian_policy,
                              options_.predict_equilibrium, &impl_->dx_dq, a.data(), theta.data(),
                              state_.x);
   Eigen::VectorXd lower(n + 3), upper(n + 3);
@@ -705,7 +708,7 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
   mesh::NodeMatrix x = solved ? *solved : evaluation.x_center();
   if (!solved) {
     const auto t1 = Clock::now();
-    const solve::NewtonSummary s = impl_->solver.Solve(a, theta, &x);
+    const solve::NewtonSummary s = impl_->solver->Solve(a, theta, &x);
     evaluation.equilibrium_seconds += Since(t1);
     ++evaluation.equilibrium_solves;
     evaluation.newton_iterations += s.iterations;

@@ -130,7 +130,7 @@ bool Server::Handle(const v1::Envelope& request,
       RunForward(RequireModel("Forward").face(), model_->bundle, model_->skin_nodes, request, emit);
       return true;
     case v1::Envelope::kInvertShard:
-      RunInvertShard(RequireModel("InvertShard").face(), request, emit);
+      RunInvertShard(RequireModel("InvertShard").face(), model_->bundle, request, emit);
       return true;
     case v1::Envelope::kShutdown: {
       v1::Envelope reply = Reply(request);

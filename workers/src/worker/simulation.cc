@@ -14,6 +14,7 @@
 #include <memory>
 
 #include "contact/contact.h"
+#include "inverse/contact_equilibrium.h"
 #include "dynamics/dynamics.h"
 #include "physeme/inverse/shard_solver.h"
 #include "physeme/solve/newton.h"
@@ -136,16 +137,6 @@ int LoadSteps(const Eigen::VectorXd& da, const Eigen::Vector3d& djaw) {
 
 constexpr double kDefaultDensity = 1040.0;  // kg/m³, soft tissue.
 
-// The mandible's rigid motion for θ as an isometry (model_from_rest).
-Eigen::Isometry3d JawTransform(const fem::JawFrame& frame, const Eigen::Vector3d& theta) {
-  const Eigen::Vector3d b = fem::JawPosition(frame, theta, Eigen::Vector3d::Zero());
-  Eigen::Isometry3d out = Eigen::Isometry3d::Identity();
-  for (int k = 0; k < 3; ++k)
-    out.linear().col(k) = fem::JawPosition(frame, theta, Eigen::Vector3d::Unit(k)) - b;
-  out.translation() = b;
-  return out;
-}
-
 // Rest-shape teeth when the bundle has none: a copy of the lips' back surface
 // (cavity triangles facing backward, against −slide_direction) set `gap`
 // behind it, turned to face the lips, and closed into a solid slab
@@ -231,6 +222,44 @@ std::vector<int> InsideAtRest(const contact::RigidMesh& rigid, const mesh::TetMe
     if (d.valid && d.phi < 0.0) out.push_back(v);
   }
   return out;
+}
+
+// The contact surface of a bundle: skin + cavity triangles.
+mesh::TriangleMatrix ContactSurface(const v1::ModelBundle& bundle) {
+  const int skin = bundle.skin_triangles_size() / 3, cavity = bundle.cavity_triangles_size() / 3;
+  mesh::TriangleMatrix surface(skin + cavity, 3);
+  for (int k = 0; k < 3 * skin; ++k) surface(k / 3, k % 3) = bundle.skin_triangles(k);
+  for (int k = 0; k < 3 * cavity; ++k) surface(skin + k / 3, k % 3) = bundle.cavity_triangles(k);
+  return surface;
+}
+
+// ContactSettings (0 = default) as options; `what` names the field in errors.
+contact::ContactOptions ContactOptionsFrom(const v1::ContactSettings& cs, const std::string& what) {
+  contact::ContactOptions co;
+  if (cs.stiffness_pa_per_m2() > 0) co.stiffness = cs.stiffness_pa_per_m2();
+  if (cs.max_depth_m() > 0) co.max_depth = cs.max_depth_m();
+  co.self_contact = cs.self_contact();
+  std::string why;
+  if (!co.IsValid(&why)) throw std::invalid_argument(what + ": " + why);
+  return co;
+}
+
+// The derived teeth (with cs.teeth, else none) and the surface nodes inside them at rest.
+inverse::Teeth MakeTeeth(const v1::ModelBundle& bundle, const mesh::TetMesh& mesh,
+                         const fem::JawFrame& jaw, const v1::ContactSettings& cs,
+                         const mesh::TriangleMatrix& surface) {
+  inverse::Teeth teeth;
+  if (!cs.teeth()) return teeth;
+  std::vector<std::unique_ptr<contact::RigidMesh>> derived =
+      DeriveTeeth(bundle, mesh, jaw, cs.teeth_gap_m() > 0 ? cs.teeth_gap_m() : 3e-4);
+  std::vector<int> nodes(surface.data(), surface.data() + surface.size());
+  std::sort(nodes.begin(), nodes.end());
+  nodes.erase(std::unique(nodes.begin(), nodes.end()), nodes.end());
+  teeth.upper = std::move(derived[0]);
+  teeth.lower = std::move(derived[1]);
+  if (teeth.upper) teeth.upper_ignored = InsideAtRest(*teeth.upper, mesh, nodes);
+  if (teeth.lower) teeth.lower_ignored = InsideAtRest(*teeth.lower, mesh, nodes);
+  return teeth;
 }
 
 struct ObjectTrack {
@@ -334,37 +363,23 @@ void RunDynamicForward(const inverse::FaceModel& model, const v1::ModelBundle& b
   const bool with_contact = forward.has_contact() || forward.objects_size() > 0;
   const v1::ContactSettings& cs = forward.contact();
   std::vector<ObjectTrack> objects = ReadObjects(forward);
-  std::vector<std::unique_ptr<contact::RigidMesh>> teeth;
-  std::vector<int> teeth_ignored[2];  // Surface nodes inside the teeth at rest.
+  inverse::Teeth teeth;
   std::unique_ptr<contact::SurfaceContact> contact;
   if (with_contact) {
-    contact::ContactOptions co;
-    if (cs.stiffness_pa_per_m2() > 0) co.stiffness = cs.stiffness_pa_per_m2();
-    if (cs.max_depth_m() > 0) co.max_depth = cs.max_depth_m();
-    co.self_contact = cs.self_contact();
-    if (!co.IsValid(&why)) throw std::invalid_argument("Forward.contact: " + why);
-    const int skin = bundle.skin_triangles_size() / 3, cavity = bundle.cavity_triangles_size() / 3;
-    mesh::TriangleMatrix surface(skin + cavity, 3);
-    for (int k = 0; k < 3 * skin; ++k) surface(k / 3, k % 3) = bundle.skin_triangles(k);
-    for (int k = 0; k < 3 * cavity; ++k) surface(skin + k / 3, k % 3) = bundle.cavity_triangles(k);
-    contact = std::make_unique<contact::SurfaceContact>(mesh, surface, co);
-    if (cs.teeth()) {
-      teeth = DeriveTeeth(bundle, mesh, model.assembler().jaw(),
-                          cs.teeth_gap_m() > 0 ? cs.teeth_gap_m() : 3e-4);
-      for (int p = 0; p < 2; ++p)
-        if (teeth[p]) teeth_ignored[p] = InsideAtRest(*teeth[p], mesh, contact->vertices());
-    }
+    const mesh::TriangleMatrix surface = ContactSurface(bundle);
+    contact = std::make_unique<contact::SurfaceContact>(
+        mesh, surface, ContactOptionsFrom(cs, "Forward.contact"));
+    teeth = MakeTeeth(bundle, mesh, model.assembler().jaw(), cs, surface);
   }
   // Obstacles at frame position s (frame index, fractional) and jaw θ.
   auto place = [&](double s, const Eigen::Vector3d& theta) {
     if (!contact) return;
     std::vector<contact::Obstacle> obstacles;
-    const Eigen::Isometry3d jaw = JawTransform(model.assembler().jaw(), theta);
-    if (teeth.size() == 2) {
-      // The derived teeth copy the lips' back surface: only the lips' vertices touch them.
-      if (teeth[0]) obstacles.push_back({teeth[0].get(), Eigen::Isometry3d::Identity(), false, &teeth_ignored[0]});
-      if (teeth[1]) obstacles.push_back({teeth[1].get(), jaw, false, &teeth_ignored[1]});
-    }
+    const Eigen::Isometry3d jaw = fem::JawTransform(model.assembler().jaw(), theta);
+    // The derived teeth copy the lips' back surface: only the lips' vertices touch them.
+    if (teeth.upper)
+      obstacles.push_back({teeth.upper.get(), Eigen::Isometry3d::Identity(), false, &teeth.upper_ignored});
+    if (teeth.lower) obstacles.push_back({teeth.lower.get(), jaw, false, &teeth.lower_ignored});
     for (const ObjectTrack& o : objects)
       obstacles.push_back({o.mesh.get(), o.on_jaw ? jaw * o.At(s) : o.At(s)});
     contact->SetObstacles(std::move(obstacles));
@@ -630,8 +645,8 @@ void RunForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
   emit(std::move(done));
 }
 
-void RunInvertShard(const inverse::FaceModel& model, const v1::Envelope& request,
-                    const Emit& emit) {
+void RunInvertShard(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
+                    const v1::Envelope& request, const Emit& emit) {
   const v1::InvertShard& shard = request.invert_shard();
   const auto started = Clock::now();
   const int markers = model.num_markers();
@@ -667,7 +682,15 @@ void RunInvertShard(const inverse::FaceModel& model, const v1::Envelope& request
   std::string why;
   if (!options.IsValid(&why)) throw std::invalid_argument("InvertShard.settings: " + why);
 
-  inverse::ShardSolver solver(model, options);
+  std::unique_ptr<inverse::Equilibrium> equilibrium;
+  if (s.has_contact()) {
+    const mesh::TriangleMatrix surface = ContactSurface(bundle);
+    equilibrium = std::make_unique<inverse::ContactEquilibrium>(
+        model, surface, ContactOptionsFrom(s.contact(), "InvertShard.settings.contact"),
+        MakeTeeth(bundle, model.mesh(), model.assembler().jaw(), s.contact(), surface),
+        options.newton);
+  }
+  inverse::ShardSolver solver(model, options, std::move(equilibrium));
   std::optional<inverse::InverseState> warm;
   if (shard.has_warm_start()) {
     inverse::InverseState state;

@@ -50,7 +50,10 @@ solve::NewtonSummary SolveWithContinuation(solve::QuasistaticSolver* solver,
                                            const Eigen::VectorXd& to_a,
                                            const Eigen::Vector3d& to_jaw, mesh::NodeMatrix* x);
 
-void RunInvertShard(const inverse::FaceModel& model, const v1::Envelope& request,
-                    const Emit& emit);
+// With settings.contact, the equilibrium includes contact
+// (inverse::ContactEquilibrium: the bundle's skin + cavity surface, the
+// derived teeth as in RunForward).
+void RunInvertShard(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
+                    const v1::Envelope& request, const Emit& emit);
 
 }  // namespace physeme::worker

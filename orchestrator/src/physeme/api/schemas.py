@@ -92,6 +92,11 @@ class JobOptions(BaseModel):
     max_newton_iterations: int = Field(
         default=30, ge=1, le=1000, description="Newton iterations per equilibrium solve."
     )
+    contact: bool = Field(
+        default=False,
+        description="Contact in the equilibrium (lip on lip, lips on the teeth): lips "
+        "pressed together cannot pass into each other; slower per frame.",
+    )
     burn_in_frames: int = Field(
         default=5, ge=0, le=1200, description="Frames solved before a shard's first frame."
     )

@@ -25,6 +25,13 @@ def invert_command(
     max_lm_iterations: Annotated[
         int, typer.Option(min=1, max=200, help="LM iterations per frame.")
     ] = 20,
+    contact: Annotated[
+        bool,
+        typer.Option(
+            help="Contact in the equilibrium: lip on lip and lips on the teeth (off: the "
+            "flesh alone, faster; lips pressed together may then pass into each other)."
+        ),
+    ] = False,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
     ),
@@ -33,6 +40,7 @@ def invert_command(
     (warm-started frame to frame, one worker, no cluster): writes results.npz,
     results.json and activations.png (activation curves, jaw, marker residual)."""
     from physeme.jobs.local import invert_capture
+    from physeme.jobs.tasks import inverse_settings
 
     destination = out or capture.with_suffix(".inverse")
     with Progress(
@@ -47,7 +55,7 @@ def invert_command(
             capture,
             model,
             destination,
-            {"max_lm_iterations": max_lm_iterations},
+            inverse_settings({"max_lm_iterations": max_lm_iterations, "contact": contact}),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
             stride=stride,
         )

@@ -31,6 +31,10 @@ from physeme.store.models import FrameResult, Job, Shard
 from physeme.v1 import worker_pb2 as pb
 
 #: Job options (``Job.options``, see the REST schema ``JobOptions``) → InverseSettings.
+#: ``InverseSettings.contact`` of a job with the ``contact`` option: lip on lip and
+#: lips on the derived teeth, the worker's default stiffness and depth.
+INVERSE_CONTACT: dict[str, Any] = {"self_contact": True, "teeth": True}
+
 _SETTING_OF_OPTION = {
     "temporal_weight": "temporal_activation_weight",
     "activation_weight": "small_activation_weight",
@@ -105,9 +109,11 @@ class ShardTask:
         markers = np.ascontiguousarray(self.markers_m, dtype="<f8")
         newton = self.settings.get("newton") or {}
         settings = pb.InverseSettings(
-            **{k: v for k, v in self.settings.items() if k != "newton"},
+            **{k: v for k, v in self.settings.items() if k not in ("newton", "contact")},
             newton=pb.NewtonSettings(**newton),
         )
+        if self.settings.get("contact") is not None:
+            settings.contact.CopyFrom(pb.ContactSettings(**self.settings["contact"]))
         request = pb.InvertShard(
             first_frame=self.first_frame,
             frame_count=self.frame_count,
@@ -135,6 +141,8 @@ def inverse_settings(options: dict[str, Any]) -> dict[str, Any]:
     }
     if options.get("max_newton_iterations") is not None:
         settings["newton"] = {"max_iterations": int(options["max_newton_iterations"])}
+    if options.get("contact"):
+        settings["contact"] = INVERSE_CONTACT
     return settings
 
 

@@ -20,6 +20,7 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <string>
 
 namespace physeme::fem {
@@ -40,5 +41,9 @@ Eigen::Vector3d JawPosition(const JawFrame& frame, const Eigen::Vector3d& theta,
 // ∂x/∂θ (column k = derivative with respect to θ_k).
 Eigen::Matrix3d JawJacobian(const JawFrame& frame, const Eigen::Vector3d& theta,
                             const Eigen::Vector3d& rest);
+
+// The mandible's rigid motion for θ (model_from_rest): JawPosition(θ, p) =
+// JawTransform(θ) · p for every p.
+Eigen::Isometry3d JawTransform(const JawFrame& frame, const Eigen::Vector3d& theta);
 
 }  // namespace physeme::fem

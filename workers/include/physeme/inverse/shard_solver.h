@@ -14,7 +14,8 @@
 //   small     √β a
 //   jaw prior √γ · L (θ − θ_rest)
 //
-// with x*(q) the quasistatic equilibrium (solve/newton.h), wᵢ the per-marker
+// with x*(q) the quasistatic equilibrium (inverse/equilibrium.h: the flesh's
+// own, or with lip and teeth contact), wᵢ the per-marker
 // weights (dimensionless, default 1) and L = diag(jaw_lever_mm, 1000, 1000)
 // turning θ into millimetres of chin motion (mm/rad, mm/m). α, β, γ are in mm²
 // per unit² (so α = 1 means: changing an activation by 0.1 costs as much as a
@@ -82,6 +83,7 @@
 #include <string>
 #include <vector>
 
+#include "physeme/inverse/equilibrium.h"
 #include "physeme/inverse/face_model.h"
 #include "physeme/markers/embedding.h"
 #include "physeme/markers/head_pose.h"
@@ -227,9 +229,12 @@ struct MarkerResponse {
 
 class ShardSolver {
  public:
+  // `equilibrium`: x*(q) and its sensitivities (null = the flesh alone,
+  // FleshEquilibrium with options.newton; a ContactEquilibrium adds contact).
   // Throws std::invalid_argument when !options.IsValid or the marker weights
   // do not match the model.
-  ShardSolver(const FaceModel& model, InverseOptions options = {});
+  ShardSolver(const FaceModel& model, InverseOptions options = {},
+              std::unique_ptr<Equilibrium> equilibrium = nullptr);
   ~ShardSolver();
   ShardSolver(const ShardSolver&) = delete;
   ShardSolver& operator=(const ShardSolver&) = delete;
