@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -10,31 +9,16 @@ import pytest
 from physeme.model.bundle import ModelBundle, read_bundle
 from physeme.settings import WorkerSettings
 from physeme.v1 import worker_pb2 as pb
+from physeme.worker.bench_dynamics import build_generated_face
 from physeme.worker.process import WorkerProcess
 
 
 @pytest.fixture(scope="session")
 def small_face_bundle(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The generated face at ~22k tets (the contact thresholds were set on it), built once."""
-    from physeme.model.generate import generate_face
-    from physeme.settings import find_executable
-
-    root = tmp_path_factory.mktemp("small-face")
-    generate_face(root / "spec", target_tets=22000, seed=1)
-    subprocess.run(
-        [
-            str(find_executable("physeme-model")),
-            "build",
-            str(root / "spec"),
-            str(root / "bundle"),
-            "--tets",
-            "22000",
-        ],
-        check=True,
-        capture_output=True,
-        timeout=600,
+    return build_generated_face(
+        tmp_path_factory.mktemp("small-face"), 22000, timeout_s=600
     )
-    return root / "bundle"
 
 
 @pytest.fixture(scope="session")

@@ -565,23 +565,6 @@ SurfaceContact::SurfaceContact(const mesh::TetMesh& mesh, const mesh::TriangleMa
     std::sort(all.begin(), all.end());
     nearby_[v] = std::move(all);
   }
-  // Edge mates (the other triangle on each edge) for the edge pseudo-normals.
-  edge_mate_.assign(triangles_.rows(), {-1, -1, -1});
-  {
-    std::map<std::pair<int, int>, std::pair<int, int>> first;  // edge → (triangle, k)
-    for (int t = 0; t < triangles_.rows(); ++t)
-      for (int k = 0; k < 3; ++k) {
-        const int i = triangles_(t, k), j = triangles_(t, (k + 1) % 3);
-        const std::pair<int, int> key{std::min(i, j), std::max(i, j)};
-        auto it = first.find(key);
-        if (it == first.end()) {
-          first[key] = {t, k};
-        } else {
-          edge_mate_[t][k] = it->second.first;
-          edge_mate_[it->second.first][it->second.second] = t;
-        }
-      }
-  }
   // Blend widths per triangle edge (rest lengths) and the widest.
   blend_.resize(triangles_.rows());
   for (int t = 0; t < triangles_.rows(); ++t)
@@ -606,6 +589,35 @@ SurfaceContact::SurfaceContact(const mesh::TetMesh& mesh, const mesh::TriangleMa
   }
 }
 
+Eigen::AlignedBox3d SurfaceContact::ReachBox(const mesh::NodeMatrix& x, int t) const {
+  // The triangle's box at x, inflated by everything its term can reach:
+  // max_depth off its plane, and in the plane the corners of the region
+  // {s_k > −δ_k}, which lie |δ_i e_j + δ_j e_i| / sin θ from the corner
+  // (θ the corner's angle, e_i, e_j unit vectors along its edges, δ_i, δ_j
+  // the blend widths of those edges).
+  Eigen::AlignedBox3d box;
+  Eigen::Vector3d corner[3];
+  for (int k = 0; k < 3; ++k) {
+    corner[k] = x.row(triangles_(t, k)).transpose();
+    box.extend(corner[k]);
+  }
+  double reach = 0.0;
+  for (int k = 0; k < 3; ++k) {
+    // Edges at corner k: edge k (to k + 1) and edge k − 1 (from k − 1).
+    const Eigen::Vector3d e1 = corner[(k + 1) % 3] - corner[k], e2 = corner[(k + 2) % 3] - corner[k];
+    const double l1 = e1.norm(), l2 = e2.norm();
+    const double sine = e1.cross(e2).norm() / (l1 * l2);
+    const double d1 = blend_[t]((k + 2) % 3), d2 = blend_[t](k);  // widths of edges (k−1) and k
+    const double r = (d1 * e1 / l1 + d2 * e2 / l2).norm() / sine;
+    reach = std::max(reach, std::isfinite(r) ? r : std::numeric_limits<double>::infinity());
+  }
+  const double inflate = options_.max_depth + reach + options_.candidate_margin;
+  if (!std::isfinite(inflate)) return Eigen::AlignedBox3d();  // Degenerate at x: no term.
+  box.min().array() -= inflate;
+  box.max().array() += inflate;
+  return box;
+}
+
 std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeMatrix& x) const {
   std::vector<std::pair<int, int>> out;
   if (triangles_.rows() == 0) return out;
@@ -617,29 +629,8 @@ std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeM
   double mean = 0.0;
   std::vector<Eigen::AlignedBox3d> boxes(triangles_.rows());
   for (int t = 0; t < triangles_.rows(); ++t) {
-    Eigen::Vector3d corner[3];
-    for (int k = 0; k < 3; ++k) {
-      corner[k] = x.row(triangles_(t, k)).transpose();
-      boxes[t].extend(corner[k]);
-    }
-    double reach = 0.0;
-    for (int k = 0; k < 3; ++k) {
-      // Edges at corner k: edge k (to k + 1) and edge k − 1 (from k − 1).
-      const Eigen::Vector3d e1 = corner[(k + 1) % 3] - corner[k], e2 = corner[(k + 2) % 3] - corner[k];
-      const double l1 = e1.norm(), l2 = e2.norm();
-      const double sine = e1.cross(e2).norm() / (l1 * l2);
-      const double d1 = blend_[t]((k + 2) % 3), d2 = blend_[t](k);  // widths of edges (k−1) and k
-      const double r = (d1 * e1 / l1 + d2 * e2 / l2).norm() / sine;
-      reach = std::max(reach, std::isfinite(r) ? r : std::numeric_limits<double>::infinity());
-    }
-    const double inflate = options_.max_depth + reach + options_.candidate_margin;
-    if (!std::isfinite(inflate)) {
-      boxes[t] = Eigen::AlignedBox3d();  // Degenerate at x: no term (empty box).
-      continue;
-    }
-    boxes[t].min().array() -= inflate;
-    boxes[t].max().array() += inflate;
-    mean += boxes[t].sizes().maxCoeff();
+    boxes[t] = ReachBox(x, t);
+    if (!boxes[t].isEmpty()) mean += boxes[t].sizes().maxCoeff();
   }
   const double cell = mean / triangles_.rows();
   if (!(cell > 0.0) || !std::isfinite(cell)) return out;
@@ -671,36 +662,6 @@ std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeM
     }
   }
   return out;
-}
-
-void SurfaceContact::Normals(const mesh::NodeMatrix& x, std::vector<Eigen::Vector3d>* face,
-                             std::vector<Eigen::Vector3d>* vertex) const {
-  face->assign(triangles_.rows(), Eigen::Vector3d::Zero());
-  vertex->assign(mesh_.num_nodes(), Eigen::Vector3d::Zero());
-  for (int t = 0; t < triangles_.rows(); ++t) {
-    const Eigen::Vector3d a = x.row(triangles_(t, 0)), b = x.row(triangles_(t, 1)),
-                          c = x.row(triangles_(t, 2));
-    const Eigen::Vector3d u = (b - a).cross(c - a);
-    const double w = u.norm();
-    if (!(w > 0.0)) continue;
-    (*face)[t] = u / w;
-    const Eigen::Vector3d corner[3] = {a, b, c};
-    for (int k = 0; k < 3; ++k) {
-      const Eigen::Vector3d e1 = (corner[(k + 1) % 3] - corner[k]).normalized();
-      const Eigen::Vector3d e2 = (corner[(k + 2) % 3] - corner[k]).normalized();
-      (*vertex)[triangles_(t, k)] += std::acos(std::clamp(e1.dot(e2), -1.0, 1.0)) * (*face)[t];
-    }
-  }
-}
-
-Eigen::Vector3d SurfaceContact::PseudoNormal(int t, int region,
-                                             const std::vector<Eigen::Vector3d>& face,
-                                             const std::vector<Eigen::Vector3d>& vertex) const {
-  if (region == 0) return face[t];
-  if (region <= 3) return vertex[triangles_(t, region - 1)];
-  const int k = region - 4;
-  const int mate = edge_mate_[t][k];
-  return mate >= 0 ? Eigen::Vector3d(face[t] + face[mate]) : face[t];
 }
 
 std::vector<std::pair<int, int>> SurfaceContact::SelfPairs(const mesh::NodeMatrix& x) const {
@@ -785,7 +746,6 @@ void SurfaceContact::EvaluateObjectVertices(const Obstacle& obstacle, const mesh
                                             std::vector<HessianBlock>* hessian, bool project,
                                             ContactEvaluation* out) const {
   const RigidMesh& rigid = *obstacle.mesh;
-  const double reach = options_.max_depth;
   // The object's vertices in the model frame and their box.
   const int nv = static_cast<int>(rigid.vertices().rows());
   std::vector<Eigen::Vector3d> y(nv);
@@ -794,63 +754,51 @@ void SurfaceContact::EvaluateObjectVertices(const Obstacle& obstacle, const mesh
     y[i] = obstacle.pose * Eigen::Vector3d(rigid.vertices().row(i).transpose());
     object_box.extend(y[i]);
   }
-  object_box.min().array() -= reach;
-  object_box.max().array() += reach;
-  // Surface triangles near the object with a free node (the others cannot move).
+  // Surface triangles with a free node (the others cannot move) whose
+  // reach box (everything their blended term can touch) meets the object.
   std::vector<int> near;
   std::vector<Eigen::AlignedBox3d> boxes;
   for (int t = 0; t < triangles_.rows(); ++t) {
     bool moves = false;
-    Eigen::AlignedBox3d box;
-    for (int k = 0; k < 3; ++k) {
-      box.extend(Eigen::Vector3d(x.row(triangles_(t, k)).transpose()));
-      moves = moves || mesh_.role(triangles_(t, k)) == mesh::NodeRole::kFree;
-    }
-    if (!moves || !box.intersects(object_box)) continue;
+    for (int k = 0; k < 3; ++k) moves = moves || mesh_.role(triangles_(t, k)) == mesh::NodeRole::kFree;
+    if (!moves) continue;
+    const Eigen::AlignedBox3d box = ReachBox(x, t);
+    if (box.isEmpty() || !box.intersects(object_box)) continue;
     near.push_back(t);
     boxes.push_back(box);
   }
   if (near.empty()) return;
-  std::vector<Eigen::Vector3d> face_normal, vertex_normal;
-  Normals(x, &face_normal, &vertex_normal);
   const double k = options_.stiffness;
+  const int order = hessian ? 2 : gradient ? 1 : 0;
   for (int i = 0; i < nv; ++i) {
     const Eigen::Vector3d& p = y[i];
-    ClosestFeature closest;
+    const double scale = k * rigid.vertex_area(i);
     for (size_t n = 0; n < near.size(); ++n) {
-      if (boxes[n].exteriorDistance(p) > reach) continue;
+      if (!boxes[n].contains(p)) continue;
       const int t = near[n];
-      int region = 0;
-      const Eigen::Vector3d c = ClosestOnTriangle(p, x.row(triangles_(t, 0)).transpose(),
-                                                  x.row(triangles_(t, 1)).transpose(),
-                                                  x.row(triangles_(t, 2)).transpose(), &region);
-      closest.Offer(t, c, region, (p - c).squaredNorm());
-    }
-    const double best = closest.distance2;
-    const int best_t = closest.triangle, best_region = closest.region;
-    const Eigen::Vector3d best_point = closest.point;
-    if (best_t < 0 || !(best < reach * reach) || best == 0.0) continue;
-    if ((p - best_point).dot(PseudoNormal(best_t, best_region, face_normal, vertex_normal)) >= 0.0)
-      continue;
-    const std::array<int, 3> nodes{triangles_(best_t, 0), triangles_(best_t, 1), triangles_(best_t, 2)};
-    // The exact point–triangle term with the point fixed: its triangle block.
-    const PointTriangleTerm term =
-        FeaturePenalty(p, x.row(nodes[0]).transpose(), x.row(nodes[1]).transpose(),
-                       x.row(nodes[2]).transpose(), best_region, k * rigid.vertex_area(i), false);
-    if (!term.active) continue;
-    out->energy += term.energy;
-    out->active += 1;
-    out->object_vertex_active += 1;
-    out->max_penetration = std::max(out->max_penetration, term.penetration);
-    if (gradient)
-      for (int j = 0; j < 3; ++j) gradient->row(nodes[j]) += term.gradient.segment<3>(3 + 3 * j).transpose();
-    if (hessian) {
-      const Eigen::Matrix<double, 9, 9> h = term.hessian.bottomRightCorner<9, 9>();
-      HessianBlock block;
-      block.nodes = {nodes[0], nodes[1], nodes[2], 0};
-      block.count = 3;
-      block.h.topLeftCorner<9, 9>() = project ? ProjectPsd<9>(h) : h;
-      hessian->push_back(block);
+      const std::array<int, 3> nodes{triangles_(t, 0), triangles_(t, 1), triangles_(t, 2)};
+      // The blended vertex–triangle term with the vertex fixed: only the
+      // triangle's block of its exact Hessian, projected on its own.
+      const PointTriangleTerm term =
+          BlendedTerm(p, x.row(nodes[0]).transpose(), x.row(nodes[1]).transpose(),
+                      x.row(nodes[2]).transpose(), scale, options_.max_depth, blend_[t], order,
+                      /*project=*/false);
+      if (!term.active) continue;
+      out->energy += term.energy;
+      out->active += 1;
+      out->object_vertex_active += 1;
+      if (term.over_triangle) out->max_penetration = std::max(out->max_penetration, term.penetration);
+      if (gradient)
+        for (int j = 0; j < 3; ++j)
+          gradient->row(nodes[j]) += term.gradient.segment<3>(3 + 3 * j).transpose();
+      if (hessian) {
+        const Eigen::Matrix<double, 9, 9> h = term.hessian.bottomRightCorner<9, 9>();
+        HessianBlock block;
+        block.nodes = {nodes[0], nodes[1], nodes[2], 0};
+        block.count = 3;
+        block.h.topLeftCorner<9, 9>() = project ? ProjectPsd<9>(h) : h;
+        hessian->push_back(block);
+      }
     }
   }
 }

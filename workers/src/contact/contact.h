@@ -50,13 +50,16 @@
 // Rigid vertices against the deformable surface (both directions, so an
 // object finer than the flesh's surface mesh, e.g. an 8 mm ball between
 // 5–10 mm skin triangles, cannot slip between the skin vertices): each
-// vertex y of an obstacle with `vertices_against_surface` penetrates the
-// flesh by p = its distance to the closest feature of the surface triangles
-// within max_depth of it, when it lies behind that feature (pseudo-normal at
-// the current shape, as for self contact). Its energy is k · A_y · p³ / 3
-// with A_y the rigid vertex's area (a third of its triangles'); only the
-// triangle's three nodes move (the 9 × 9 block of the point–triangle term,
-// projected on its non-negative eigenvalues when asked).
+// vertex y of an obstacle with `vertices_against_surface` adds, for every
+// surface triangle with a free node, the same smooth term as self contact,
+// E_yt = k · A_y · P(p) · Π_k S(s_k / δ_k), with A_y the rigid vertex's area
+// (a third of its triangles') and p, s_k those of y against the triangle at
+// the current shape. No closest feature, no jump at max_depth (P tapers to
+// zero there): the sum is C² in x, and on a flat patch the terms of a
+// vertex sliding across an edge add up to one triangle's. Only the
+// triangle's three nodes move: the term's Hessian is the 9 × 9 triangle
+// block of the exact 12 × 12 one, projected on its own non-negative
+// eigenvalues when asked.
 //
 // User errors (bad indices, non-finite vertices, invalid options) throw
 // std::invalid_argument. SurfaceContact is not thread-safe.
@@ -76,9 +79,10 @@ namespace physeme::contact {
 struct ContactOptions {
   // k of E = k A p³ / 3, Pa/m² (pressure k p² at penetration p).
   double stiffness = 1e12;
-  // Self contact: the penalty tapers to zero at this depth (m); open-mesh
-  // and object-vertex penetrations deeper than this are ignored (a vertex
-  // that deep is on the far side of a thin part, not touching it).
+  // Self contact and rigid vertices against the surface: the penalty tapers
+  // to zero at this depth (m); skin vertices deeper than this in an open
+  // rigid mesh are ignored (a vertex that deep is on the far side of a thin
+  // part, not touching it).
   double max_depth = 2e-3;
   // Self contact: the width over which a triangle's term fades out across
   // each of its edges, as a fraction of the edge's rest length (δ_e).
@@ -220,7 +224,7 @@ struct ContactEvaluation {
   double energy = 0.0;           // J
   int active = 0;                // Terms with p > 0.
   double max_penetration = 0.0;  // m
-  int object_vertex_active = 0;  // Of `active`: rigid vertices inside the flesh.
+  int object_vertex_active = 0;  // Of `active`: (rigid vertex, skin triangle) terms.
 };
 
 class SurfaceContact {
@@ -253,11 +257,10 @@ class SurfaceContact {
   void EvaluateObjectVertices(const Obstacle& obstacle, const mesh::NodeMatrix& x,
                               mesh::NodeMatrix* gradient, std::vector<HessianBlock>* hessian,
                               bool project, ContactEvaluation* out) const;
-  // Unit face normals and angle-weighted vertex normals at x.
-  void Normals(const mesh::NodeMatrix& x, std::vector<Eigen::Vector3d>* face,
-               std::vector<Eigen::Vector3d>* vertex) const;
-  Eigen::Vector3d PseudoNormal(int t, int region, const std::vector<Eigen::Vector3d>& face,
-                               const std::vector<Eigen::Vector3d>& vertex) const;
+  // Triangle t's box at x inflated by everything its blended term reaches
+  // (max_depth off its plane, the blend margins in it, candidate_margin);
+  // empty when t is degenerate at x.
+  Eigen::AlignedBox3d ReachBox(const mesh::NodeMatrix& x, int t) const;
 
   const mesh::TetMesh& mesh_;
   mesh::TriangleMatrix triangles_;
@@ -265,7 +268,6 @@ class SurfaceContact {
   std::vector<int> vertices_;            // Surface nodes, sorted.
   std::vector<double> area_;             // Per node (0 off the surface), m².
   std::vector<std::vector<int>> nearby_; // Per surface node: nodes within the exclusion rings (sorted).
-  std::vector<std::array<int, 3>> edge_mate_;  // Per triangle edge (ab, bc, ca): the other triangle or −1.
   std::vector<std::pair<int, int>> excluded_at_rest_;  // Sorted (vertex, triangle).
   std::vector<std::pair<int, int>> candidates_;
   std::vector<Eigen::Vector3d> blend_;   // Per triangle: δ of edges ab, bc, ca (m).

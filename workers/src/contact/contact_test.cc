@@ -457,45 +457,99 @@ TEST(SurfaceContact, ObjectSmallerThanTheTrianglesCannotSlipBetweenVertices) {
   mesh::NodeMatrix g = mesh::NodeMatrix::Zero(x.rows(), 3);
   std::vector<HessianBlock> blocks;
   const ContactEvaluation e = contact.Evaluate(x, &g, &blocks, /*project=*/false);
-  ASSERT_EQ(e.active, 1);
-  EXPECT_EQ(e.object_vertex_active, 1);
+  // The tip over the cell's diagonal: the terms of the two triangles beside it.
+  ASSERT_GE(e.active, 1);
+  EXPECT_EQ(e.object_vertex_active, e.active);
   EXPECT_NEAR(e.max_penetration, 4e-4, 1e-4);
-  // The touched triangle is pushed down: its energy falls as its nodes descend.
+  // The touched triangles are pushed down: the energy falls as their nodes descend.
   EXPECT_GT(g.col(2).sum(), 0.0);
-  ASSERT_EQ(blocks.size(), 1u);
-  ASSERT_EQ(blocks[0].count, 3);
+  ASSERT_EQ(static_cast<int>(blocks.size()), e.active);
+  const int n = static_cast<int>(x.rows());
+  Eigen::MatrixXd hessian = Eigen::MatrixXd::Zero(3 * n, 3 * n);
+  for (const HessianBlock& b : blocks) {
+    ASSERT_EQ(b.count, 3);
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        hessian.block<3, 3>(3 * b.nodes[i], 3 * b.nodes[j]) += b.h.block<3, 3>(3 * i, 3 * j);
+  }
   // Gradient and (exact) Hessian against finite differences.
   const double h = 1e-9;
-  double worst_g = 0.0, worst_h = 0.0, scale_h = blocks[0].h.norm();
-  for (int i = 0; i < x.rows(); ++i)
+  double worst_g = 0.0, worst_h = 0.0;
+  for (int i = 0; i < n; ++i)
     for (int c = 0; c < 3; ++c) {
-      mesh::NodeMatrix xp = x, xm = x;
+      mesh::NodeMatrix xp = x, xm = x, gp = mesh::NodeMatrix::Zero(n, 3), gm = gp;
       xp(i, c) += h;
       xm(i, c) -= h;
-      const double fd = (contact.Evaluate(xp, nullptr, nullptr).energy -
-                         contact.Evaluate(xm, nullptr, nullptr).energy) / (2 * h);
+      const double fd = (contact.Evaluate(xp, &gp, nullptr).energy -
+                         contact.Evaluate(xm, &gm, nullptr).energy) / (2 * h);
       worst_g = std::max(worst_g, std::abs(fd - g(i, c)));
-    }
-  for (int a = 0; a < 3; ++a)
-    for (int c = 0; c < 3; ++c) {
-      mesh::NodeMatrix xp = x, xm = x, gp = mesh::NodeMatrix::Zero(x.rows(), 3), gm = gp;
-      xp(blocks[0].nodes[a], c) += h;
-      xm(blocks[0].nodes[a], c) -= h;
-      contact.Evaluate(xp, &gp, nullptr);
-      contact.Evaluate(xm, &gm, nullptr);
-      for (int b = 0; b < 3; ++b)
-        for (int d = 0; d < 3; ++d) {
-          const double fd = (gp(blocks[0].nodes[b], d) - gm(blocks[0].nodes[b], d)) / (2 * h);
-          worst_h = std::max(worst_h, std::abs(fd - blocks[0].h(3 * b + d, 3 * a + c)));
-        }
+      for (int j = 0; j < n; ++j)
+        for (int d = 0; d < 3; ++d)
+          worst_h = std::max(worst_h, std::abs((gp(j, d) - gm(j, d)) / (2 * h) - hessian(3 * j + d, 3 * i + c)));
     }
   EXPECT_LT(worst_g, 1e-5 * g.norm());
-  EXPECT_LT(worst_h, 1e-4 * scale_h);
-  // Projected: PSD.
+  EXPECT_LT(worst_h, 1e-4 * hessian.norm());
+  // Projected: every block PSD.
   blocks.clear();
   contact.Evaluate(x, nullptr, &blocks, /*project=*/true);
-  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> eig(blocks[0].h.topLeftCorner<9, 9>());
-  EXPECT_GE(eig.eigenvalues().minCoeff(), -1e-9 * eig.eigenvalues().maxCoeff());
+  ASSERT_FALSE(blocks.empty());
+  for (const HessianBlock& b : blocks) {
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> eig(b.h.topLeftCorner<9, 9>());
+    EXPECT_GE(eig.eigenvalues().minCoeff(), -1e-9 * std::max(eig.eigenvalues().maxCoeff(), 1e-300));
+  }
+}
+
+TEST(SurfaceContact, ObjectVertexEnergyIsSmoothAlongAPathAcrossEdgesAndPastMaxDepth) {
+  // The 1 mm octahedron's tip slides 1.2 mm across the upper block's top,
+  // over the diagonal edge of its cell, while it descends from 0.5 mm above
+  // to 2.3 mm deep (past max_depth = 2 mm; its side vertices follow it in).
+  // No surface vertex comes within 1 mm of it, so only the object-vertex
+  // terms count. The energy must be C¹ along the path: each increment equals
+  // the trapezoid of its directional derivatives. The closest-feature rule
+  // with its max_depth cut-off jumps (by k A p³/3 ≈ 3 mJ) where the tip
+  // passes 2 mm.
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  ContactOptions options;
+  options.self_contact = false;
+  SurfaceContact contact(mesh, mesh.surface_triangles(), options);
+  const RigidMesh tip = Octahedron(0.001);
+  mesh::NodeMatrix x = mesh.rest_positions();
+  std::mt19937 rng(9);
+  std::uniform_real_distribution<double> noise(-4e-5, 4e-5);
+  for (int i = 0; i < x.rows(); ++i)
+    for (int c = 0; c < 3; ++c) x(i, c) += noise(rng);
+  // The energy as a function of the object's offset, and its derivative
+  // along the path (minus the sum of the forces on the skin along a rigid
+  // translation of the object is the same as moving the skin the other way).
+  const Eigen::Vector3d from(0.0044, 0.0047, 0.009 + 0.001 + 0.0005),
+      to(0.0056, 0.0053, 0.009 + 0.001 - 0.0023);
+  const int steps = 1200;
+  double previous_e = 0.0, previous_slope = 0.0, worst = 0.0, scale = 0.0, deepest = 0.0;
+  int max_active = 0;
+  for (int s = 0; s <= steps; ++s) {
+    Obstacle o;
+    o.mesh = &tip;
+    o.pose.translation() = from + (static_cast<double>(s) / steps) * (to - from);
+    contact.SetObstacles({o});
+    mesh::NodeMatrix g = mesh::NodeMatrix::Zero(x.rows(), 3);
+    const ContactEvaluation e = contact.Evaluate(x, &g, nullptr);
+    ASSERT_EQ(e.active, e.object_vertex_active);
+    // Moving the object by u is moving every skin node by −u.
+    double slope = 0.0;
+    for (int i = 0; i < x.rows(); ++i) slope -= g.row(i).dot(to - from) / steps;
+    if (s > 0) {
+      worst = std::max(worst, std::abs(e.energy - previous_e - 0.5 * (slope + previous_slope)));
+      scale = std::max(scale, std::abs(e.energy - previous_e));
+    }
+    max_active = std::max(max_active, e.active);
+    deepest = std::max(deepest, e.max_penetration);
+    previous_e = e.energy;
+    previous_slope = slope;
+  }
+  ASSERT_GE(max_active, 5);  // The tip and the side vertices, over both triangles.
+  EXPECT_GT(deepest, 1.9e-3);
+  ASSERT_GT(scale, 0.0);
+  EXPECT_LT(worst, 0.02 * scale);
 }
 
 TEST(ContactOptions, InvalidOptionsThrow) {

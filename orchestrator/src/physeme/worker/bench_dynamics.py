@@ -319,7 +319,12 @@ def render_frame(
     return path
 
 
-def _build_generated_face(root: Path, tets: int) -> Path:
+def build_generated_face(root: Path, tets: int, *, timeout_s: float = 900.0) -> Path:
+    """Generates the face (seed 1) into ``root/spec`` and builds it at ~``tets`` tets.
+
+    Returns the bundle directory ``root/bundle``; raises
+    ``subprocess.CalledProcessError`` when physeme-model fails.
+    """
     from physeme.model.generate import generate_face
     from physeme.settings import find_executable
 
@@ -335,7 +340,7 @@ def _build_generated_face(root: Path, tets: int) -> Path:
         ],
         check=True,
         capture_output=True,
-        timeout=900,
+        timeout=timeout_s,
     )
     return root / "bundle"
 
@@ -532,7 +537,7 @@ def main(
     acceleration, RMS and peak jerk of the markers, factorizations and seconds per
     frame, converged frames; the lollipop scene with PNG frames. Writes OUT/dynamics.json."""
     with tempfile.TemporaryDirectory() as tmp:
-        path = bundle if bundle is not None else _build_generated_face(Path(tmp), tets)
+        path = bundle if bundle is not None else build_generated_face(Path(tmp), tets)
         report = run_benchmark(
             path,
             out,
