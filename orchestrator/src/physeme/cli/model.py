@@ -225,6 +225,16 @@ def fit_shape_command(
         Path | None,
         typer.Option(help="Where to write the picture (default: TARGET-fit.png here)."),
     ] = None,
+    contact: Annotated[
+        bool,
+        typer.Option(
+            help="Lip-lip and lip-teeth contact in the inverse's equilibria (10-20x slower)."
+        ),
+    ] = False,
+    timeout_s: Annotated[
+        float,
+        typer.Option(min=1.0, help="Longest wait for one inverse solve, seconds."),
+    ] = 600.0,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
     ),
@@ -236,10 +246,17 @@ def fit_shape_command(
     target), displacement_rms_mm (target vs neutral), explained = 1 − rms/displacement
     and the activations, and writes a PNG of the target, the fit and the per-marker error.
     """
+    from physeme.jobs.tasks import inverse_settings
     from physeme.model.fit import fit_shape
 
     picture = png if png is not None else Path(f"{target.stem}-fit.png")
-    result = fit_shape(bundle, target, png=picture)
+    result = fit_shape(
+        bundle,
+        target,
+        png=picture,
+        settings=inverse_settings({"contact": contact}),
+        reply_timeout_s=timeout_s,
+    )
     summary = result.summary()
     if output is OutputFormat.json:
         print_json(summary)

@@ -142,9 +142,11 @@ def _solve(
     settings: dict[str, Any],
     neutral_mm: FloatArray | None = None,
     stages: tuple[float, ...] = (1.0,),
+    reply_timeout_s: float = 600.0,
 ) -> FrameRow:
     """The inverse solve of ``markers_mm`` through the ``stages`` (fractions of the
-    way from ``neutral_mm``); the row of the last frame."""
+    way from ``neutral_mm``); the row of the last frame. ``reply_timeout_s``: the
+    longest wait for one stage's solve."""
     _check_stages(stages)
     base = markers_mm if neutral_mm is None else neutral_mm
     frames = np.stack([base + s * (markers_mm - base) for s in stages])
@@ -160,6 +162,7 @@ def _solve(
         end=len(stages),
         markers_m=frames * 1e-3,
         settings=settings,
+        reply_timeout_s=reply_timeout_s,
     )
     rows: list[FrameRow] = []
     end: ShardEnd | None = None
@@ -176,7 +179,11 @@ def _solve(
 
 
 def _forward(
-    worker: ModelWorker, model: ModelBundle, activations: FloatArray, jaw: FloatArray
+    worker: ModelWorker,
+    model: ModelBundle,
+    activations: FloatArray,
+    jaw: FloatArray,
+    timeout_s: float = 600.0,
 ) -> tuple[FloatArray, FloatArray]:
     """(markers M × 3, nodes N × 3) in mm at the equilibrium of (activations, jaw)."""
     request = pb.Forward(
@@ -186,7 +193,7 @@ def _forward(
     markers: FloatArray | None = None
     nodes: FloatArray | None = None
     for reply in worker.process.stream(
-        request, is_last=lambda r: r.HasField("forward_done"), timeout_per_reply=600.0
+        request, is_last=lambda r: r.HasField("forward_done"), timeout_per_reply=timeout_s
     ):
         if reply.HasField("forward_frame"):
             frame = reply.forward_frame
@@ -206,6 +213,7 @@ def fit_shape(
     settings: dict[str, Any] | None = None,
     worker_settings: WorkerSettings | None = None,
     stages: tuple[float, ...] = DEFAULT_STAGES,
+    reply_timeout_s: float = 600.0,
 ) -> ShapeFit:
     """Fits the ICT-topology mesh ``target`` with the model ``bundle`` (see the module).
 
@@ -214,6 +222,9 @@ def fit_shape(
         settings: InverseSettings fields over :data:`DEFAULT_SETTINGS`.
         stages: The continuation (:data:`DEFAULT_STAGES`), e.g. ``(0.5, 1.0, 1.0)``;
             ``(1.0,)`` solves the target straight from the rest state.
+        reply_timeout_s: The longest wait for one stage's inverse solve (and the
+            final forward solve), seconds. With contact in the settings a stage
+            takes 10-20x as long as without (7-20 min at ~18k tets measured).
 
     Raises:
         PhysemeError: unreadable model or target, not an ICT model, a failed solve.
@@ -227,10 +238,10 @@ def fit_shape(
     worker = ModelWorker(worker_settings)
     try:
         worker.ensure_model(str(model.path))
-        row = _solve(worker, model, target_mm, options, neutral_mm, stages)
+        row = _solve(worker, model, target_mm, options, neutral_mm, stages, reply_timeout_s)
         activations = np.asarray(row.activations, dtype=np.float64)
         jaw = np.asarray(row.jaw, dtype=np.float64)
-        fit_mm, nodes_mm = _forward(worker, model, activations, jaw)
+        fit_mm, nodes_mm = _forward(worker, model, activations, jaw, reply_timeout_s)
     finally:
         worker.close()
     error = np.linalg.norm(fit_mm - target_mm, axis=1)
