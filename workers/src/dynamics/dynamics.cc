@@ -299,15 +299,7 @@ solve::Sensitivities DynamicSolver::ComputeStaticSensitivities(const mesh::NodeM
   rhs.leftCols(m) = unit_forces;
   rhs.rightCols(3) = jaw_forces;
   if (obstacle_jaw_forces) rhs.rightCols(3) += *obstacle_jaw_forces;
-  const Eigen::MatrixXd solution = cholesky_.Solve(rhs);  // One blocked solve.
-  const mesh::TetMesh& mesh = assembler_.mesh();
-  out.dx_da = Eigen::MatrixXd::Zero(3 * mesh.num_nodes(), m);
-  out.dx_dtheta = jaw_motion;
-  const auto& free = mesh.free_nodes();
-  for (size_t k = 0; k < free.size(); ++k) {
-    out.dx_da.middleRows<3>(3 * free[k]) = solution.block(3 * k, 0, 3, m);
-    out.dx_dtheta.middleRows<3>(3 * free[k]) = solution.block(3 * k, m, 3, 3);
-  }
+  solve::ScatterSensitivities(assembler_, cholesky_.Solve(rhs), jaw_motion, &out);  // One blocked solve.
   out.seconds = SecondsSince(start);
   return out;
 }

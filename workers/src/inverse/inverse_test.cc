@@ -4,6 +4,7 @@
 #include <Eigen/Geometry>
 #include <cmath>
 #include <cstdio>
+#include <functional>
 #include <limits>
 #include <map>
 #include <random>
@@ -254,6 +255,30 @@ class InverseTest : public ::testing::Test {
   FaceModel coarse_;
 };
 
+// Central differences of the flattened markers m(a, θ) along every q = (a, θ)
+// coordinate (steps 1e-4 per activation, 1e-5 rad, 1e-6 m): #markers·3 × (#muscles + 3).
+Eigen::MatrixXd CentralDifferences(
+    const std::function<Eigen::VectorXd(const Eigen::VectorXd&, const Eigen::Vector3d&)>& markers_at,
+    const Eigen::VectorXd& a, const Eigen::Vector3d& theta) {
+  const double steps[kMuscles + 3] = {1e-4, 1e-4, 1e-4, 1e-4, 1e-5, 1e-6, 1e-6};
+  Eigen::MatrixXd out;
+  for (int k = 0; k < kMuscles + 3; ++k) {
+    Eigen::VectorXd ap = a, am = a;
+    Eigen::Vector3d tp = theta, tm = theta;
+    if (k < kMuscles) {
+      ap(k) += steps[k];
+      am(k) -= steps[k];
+    } else {
+      tp(k - kMuscles) += steps[k];
+      tm(k - kMuscles) -= steps[k];
+    }
+    const Eigen::VectorXd column = (markers_at(ap, tp) - markers_at(am, tm)) / (2 * steps[k]);
+    if (k == 0) out.resize(column.size(), kMuscles + 3);
+    out.col(k) = column;
+  }
+  return out;
+}
+
 TEST_F(InverseTest, FrameJacobianMatchesFiniteDifferencesOfReSolvedEquilibria) {
   InverseOptions options;
   options.newton = Tight();
@@ -276,22 +301,12 @@ TEST_F(InverseTest, FrameJacobianMatchesFiniteDifferencesOfReSolvedEquilibria) {
     const markers::MarkerMatrix m = coarse_.markers().Positions(xx);
     return Eigen::VectorXd(Eigen::Map<const Eigen::VectorXd>(m.data(), m.size()));
   };
-  const double steps[kMuscles + 3] = {1e-4, 1e-4, 1e-4, 1e-4, 1e-5, 1e-6, 1e-6};
+  const Eigen::MatrixXd fd = CentralDifferences(markers_at, a, theta);
   for (int k = 0; k < kMuscles + 3; ++k) {
-    Eigen::VectorXd ap = a, am = a;
-    Eigen::Vector3d tp = theta, tm = theta;
-    if (k < kMuscles) {
-      ap(k) += steps[k];
-      am(k) -= steps[k];
-    } else {
-      tp(k - kMuscles) += steps[k];
-      tm(k - kMuscles) -= steps[k];
-    }
-    const Eigen::VectorXd fd = (markers_at(ap, tp) - markers_at(am, tm)) / (2 * steps[k]);
-    const double rel = (r.jacobian.col(k) - fd).norm() / fd.norm();
+    const double rel = (r.jacobian.col(k) - fd.col(k)).norm() / fd.col(k).norm();
     EXPECT_LE(rel, 1e-5) << "column " << k;
     std::printf("  d markers / d q[%d]: |J| = %.4g, rel. error vs central FD = %.2e\n", k,
-                fd.norm(), rel);
+                fd.col(k).norm(), rel);
   }
 }
 
@@ -379,18 +394,9 @@ TEST_F(InverseTest, FrameJacobianWithMovingTeethContactMatchesFiniteDifferences)
   ASSERT_TRUE(without.ok);
   const Eigen::MatrixXd without_jacobian = coarse_.markers().ChainRule(x, without.dx_dtheta);
 
-  const double steps[kMuscles + 3] = {1e-4, 1e-4, 1e-4, 1e-4, 1e-5, 1e-6, 1e-6};
+  const Eigen::MatrixXd fds = CentralDifferences(markers_at, a, theta);
   for (int k = 0; k < kMuscles + 3; ++k) {
-    Eigen::VectorXd ap = a, am = a;
-    Eigen::Vector3d tp = theta, tm = theta;
-    if (k < kMuscles) {
-      ap(k) += steps[k];
-      am(k) -= steps[k];
-    } else {
-      tp(k - kMuscles) += steps[k];
-      tm(k - kMuscles) -= steps[k];
-    }
-    const Eigen::VectorXd fd = (markers_at(ap, tp) - markers_at(am, tm)) / (2 * steps[k]);
+    const Eigen::VectorXd fd = fds.col(k);
     const double rel = (r.jacobian.col(k) - fd).norm() / fd.norm();
     EXPECT_LE(rel, 1e-5) << "column " << k;
     std::printf("  d markers / d q[%d]: |J| = %.4g, rel. error vs central FD = %.2e", k, fd.norm(), rel);

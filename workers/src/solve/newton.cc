@@ -5,6 +5,7 @@
 #include <cmath>
 #include <sstream>
 #include <stdexcept>
+#include <utility>
 
 namespace physeme::solve {
 namespace {
@@ -341,17 +342,22 @@ Sensitivities QuasistaticSolver::ComputeSensitivities(const mesh::NodeMatrix& x,
   rhs.rightCols(3) = kind == HessianKind::kExact
                          ? jaw_forces
                          : assembler_.JawForceSensitivity(x, activations, theta, kind);
-  const Eigen::MatrixXd solution = cholesky_.Solve(rhs);  // One blocked solve.
-  const mesh::TetMesh& mesh = assembler_.mesh();
-  out.dx_da = Eigen::MatrixXd::Zero(3 * mesh.num_nodes(), m);
-  out.dx_dtheta = assembler_.JawMotion(theta);
-  const auto& free = mesh.free_nodes();
-  for (size_t k = 0; k < free.size(); ++k) {
-    out.dx_da.middleRows<3>(3 * free[k]) = solution.block(3 * k, 0, 3, m);
-    out.dx_dtheta.middleRows<3>(3 * free[k]) = solution.block(3 * k, m, 3, 3);
-  }
+  ScatterSensitivities(assembler_, cholesky_.Solve(rhs), assembler_.JawMotion(theta), &out);
   out.seconds = SecondsSince(start);
   return out;
+}
+
+void ScatterSensitivities(const fem::Assembler& assembler, const Eigen::MatrixXd& free_solution,
+                          Eigen::MatrixXd jaw_motion, Sensitivities* out) {
+  const int m = assembler.num_muscles();
+  const mesh::TetMesh& mesh = assembler.mesh();
+  out->dx_da = Eigen::MatrixXd::Zero(3 * mesh.num_nodes(), m);
+  out->dx_dtheta = std::move(jaw_motion);
+  const auto& free = mesh.free_nodes();
+  for (size_t k = 0; k < free.size(); ++k) {
+    out->dx_da.middleRows<3>(3 * free[k]) = free_solution.block(3 * k, 0, 3, m);
+    out->dx_dtheta.middleRows<3>(3 * free[k]) = free_solution.block(3 * k, m, 3, 3);
+  }
 }
 
 }  // namespace physeme::solve

@@ -144,6 +144,13 @@ struct Sensitivities {
   double seconds = 0.0;
 };
 
+// Fills out->dx_da and out->dx_dtheta (#nodes·3 rows) from the blocked solve
+// over the free dofs (columns: #muscles activations, then 3 jaw parameters):
+// free rows from `free_solution`, jaw rows from `jaw_motion` (∂x_J/∂θ,
+// Assembler::JawMotion), fixed rows zero.
+void ScatterSensitivities(const fem::Assembler& assembler, const Eigen::MatrixXd& free_solution,
+                          Eigen::MatrixXd jaw_motion, Sensitivities* out);
+
 class QuasistaticSolver {
  public:
   // Throws std::invalid_argument if !options.IsValid.
