@@ -184,15 +184,18 @@ try {
   const rendersBefore = Number(await page.getAttribute('#viewer', 'data-renders'));
   await page.click('#viewer-play');
   const frames = new Set();
-  // Until ten different frames were seen (a loaded machine renders slower: playback
-  // then skips frames, it keeps to the clock), at most 20 s.
+  // Until ten different frames were seen and ten renders done (a loaded machine renders
+  // slower: playback then skips frames, it keeps to the clock; the frame attribute can
+  // lead its render by one), at most 20 s.
   const playUntil = Date.now() + 20000;
-  while (frames.size < 10 && Date.now() < playUntil) {
+  const rendersSince = async () =>
+    Number(await page.getAttribute('#viewer', 'data-renders')) - rendersBefore;
+  while ((frames.size < 10 || (await rendersSince()) < 10) && Date.now() < playUntil) {
     frames.add(Number(await page.getAttribute('#viewer', 'data-frame')));
     await sleep(20);
   }
   result.playedFrames = [...frames].sort((a, b) => a - b);
-  result.rendersWhilePlaying = Number(await page.getAttribute('#viewer', 'data-renders')) - rendersBefore;
+  result.rendersWhilePlaying = await rendersSince();
   result.screenshots.viewer = await shoot(page, 'viewer.png', page.locator('#viewer'));
   await page.click('#viewer-play'); // pause
   result.playingAfterPause = await page.getAttribute('#viewer', 'data-playing');
