@@ -214,7 +214,9 @@ def test_worker_killed_mid_shard_resumes_after_its_last_committed_frame(
         busy = [
             w.pid for w in local2._all if w not in local2._idle and w.pid is not None
         ]
-        assert busy
+        if not busy:  # the job finished first (a loaded machine): try again
+            assert background.join(120) is JobState.COMPLETED
+            continue
         os.kill(busy[0], signal.SIGKILL)
         assert background.join(120) is JobState.COMPLETED
 
@@ -276,33 +278,37 @@ def test_runner_killed_and_restarted_resumes_the_job(
     local2: LocalExecutor,
 ) -> None:
     reference = reference_results(sessions, tiny_model, tiny_capture, local2)
-    job_id = submit_job(sessions, tiny_model, tiny_capture, "killed-runner")
     url = sessions.kw["bind"].url.render_as_string(hide_password=False)
     env = {**os.environ, "PHYSEME_STORE_URL": url, "PHYSEME_RUNNER_POLL_S": "0.1"}
-    runner_process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "physeme.cli.main",
-            "run",
-            str(job_id),
-            "--workers",
-            "2",
-        ],
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        start_new_session=True,  # its physeme-worker children die with its group
-    )
-    try:
-        wait_for(lambda: frame_count(sessions, job_id) >= 6, 60, "6 committed frames")
-    finally:
-        os.killpg(runner_process.pid, signal.SIGKILL)
-        runner_process.wait(10)
-    with sessions() as session:
-        assert (
-            get_job(session, job_id).state is JobState.RUNNING
-        )  # as the dead runner left it
+    # The tiny job takes about a second: on a loaded machine the runner may finish it
+    # before the kill lands; then try again with a new job.
+    for attempt in range(4):
+        job_id = submit_job(sessions, tiny_model, tiny_capture, f"killed-runner-{attempt}")
+        runner_process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "physeme.cli.main",
+                "run",
+                str(job_id),
+                "--workers",
+                "2",
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,  # its physeme-worker children die with its group
+        )
+        try:
+            wait_for(lambda j=job_id: frame_count(sessions, j) >= 2, 60, "2 committed frames")
+        finally:
+            os.killpg(runner_process.pid, signal.SIGKILL)
+            runner_process.wait(10)
+        with sessions() as session:
+            if get_job(session, job_id).state is JobState.RUNNING:  # as the dead runner left it
+                break
+    else:
+        raise AssertionError("the runner finished the job before every kill in 4 tries")
     runner = JobRunner(sessions, local2, FAST)
     report = runner.recover()
     assert job_id in report.crashed_job_ids

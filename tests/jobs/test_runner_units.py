@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from physeme.api.schemas import JobOptions
 from physeme.capture.arrays import read_take_arrays
 from physeme.jobs import FrameStatus, JobState
 from physeme.jobs.executors import Executor, Finished, LocalExecutor
@@ -253,6 +254,21 @@ def test_the_contact_option_puts_lip_and_teeth_contact_in_the_request() -> None:
     assert request.settings.HasField("contact")
     assert request.settings.contact.self_contact and request.settings.contact.teeth
     assert "contact" not in inverse_settings({"contact": False})
+
+
+@pytest.mark.parametrize(
+    ("option", "policy"),
+    [("exact", "EXACT"), ("once", "ONCE_PER_FRAME"), ("reuse", "REUSE_ACROSS_FRAMES")],
+)
+def test_the_jacobian_option_picks_the_workers_policy(option: str, policy: str) -> None:
+    # Through the API's own model, as a submitted job's options arrive.
+    options = JobOptions(jacobian=option).model_dump()
+    request = dataclasses.replace(
+        make_task(first=0, commit_start=0, end=2), settings=inverse_settings(options)
+    ).request()
+    assert pb.InverseSettings.JacobianPolicy.Name(request.settings.jacobian_policy) == policy
+    # Left out: the API's default, reuse.
+    assert inverse_settings(JobOptions().model_dump())["jacobian_policy"] == "REUSE_ACROSS_FRAMES"
 
 
 def test_prepare_shard_task_resumes_after_the_last_usable_committed_frame(

@@ -111,7 +111,7 @@ def test_ray_job_completes_when_a_worker_node_dies(
         )
         thread.start()
         deadline = time.monotonic() + 60
-        while _count(sessions, job_id) < 6:
+        while _count(sessions, job_id) < 2:  # early: the tiny job takes seconds
             assert time.monotonic() < deadline, "no frames committed"
             time.sleep(0.05)
         ray_cluster.kill_node(1)

@@ -637,12 +637,21 @@ TEST_F(InverseTest, ResumesFromAnyCommittedState) {
   // equilibria differ within the Newton tolerance. With tight equilibria
   // that is 1e-6 in the activations; with the default (inexact, marker-level)
   // equilibria 1e-3, a tenth of the smallest posterior std of an observable
-  // activation here (~0.011 at 0.5 mm noise).
-  for (const bool tight : {true, false}) {
-    SCOPED_TRACE(tight ? "tight equilibria" : "default equilibria");
+  // activation here (~0.011 at 0.5 mm noise). Both with the exact Jacobian
+  // policy. With the default kReuseAcrossFrames the resumed solver's dx/dq
+  // are fresh where the continuous one's are up to 4 frames old, so LM stops
+  // at a different point within its tolerance: 0.03 (as between the
+  // policies, ApproximateJacobianPoliciesReachTheSameFit).
+  enum class Variant { kTightExact, kExact, kDefault };
+  for (const Variant variant : {Variant::kTightExact, Variant::kExact, Variant::kDefault}) {
+    SCOPED_TRACE(variant == Variant::kTightExact ? "tight equilibria, exact Jacobians"
+                 : variant == Variant::kExact    ? "default equilibria, exact Jacobians"
+                                                 : "default options");
     InverseOptions options;
-    if (tight) options.newton.absolute_tolerance = 1e-7;
-    const double tolerance = tight ? 1e-6 : 1e-3;
+    if (variant != Variant::kDefault) options.jacobian_policy = JacobianPolicy::kExact;
+    if (variant == Variant::kTightExact) options.newton.absolute_tolerance = 1e-7;
+    const double tolerance =
+        variant == Variant::kTightExact ? 1e-6 : variant == Variant::kExact ? 1e-3 : 0.03;
     ShardSolver whole(coarse_, options);
     std::vector<FrameResult> all;
     std::optional<InverseState> after_two;

@@ -678,6 +678,22 @@ void RunInvertShard(const inverse::FaceModel& model, const v1::ModelBundle& bund
   if (s.max_marker_rms_mm() > 0) options.max_marker_rms_mm = s.max_marker_rms_mm();
   options.marker_weights.assign(s.marker_weights().begin(), s.marker_weights().end());
   options.fit_rigid_markers = s.fit_rigid_markers();
+  switch (s.jacobian_policy()) {
+    case v1::InverseSettings::EXACT:
+      options.jacobian_policy = inverse::JacobianPolicy::kExact;
+      break;
+    case v1::InverseSettings::ONCE_PER_FRAME:
+      options.jacobian_policy = inverse::JacobianPolicy::kOncePerFrame;
+      break;
+    case v1::InverseSettings::REUSE_ACROSS_FRAMES:
+      options.jacobian_policy = inverse::JacobianPolicy::kReuseAcrossFrames;
+      break;
+    case v1::InverseSettings::JACOBIAN_POLICY_DEFAULT:
+      break;
+    default:
+      throw std::invalid_argument("InvertShard.settings.jacobian_policy: unknown value " +
+                                  std::to_string(s.jacobian_policy()));
+  }
   ApplyNewtonSettings(s.newton(), &options.newton);
   std::string why;
   if (!options.IsValid(&why)) throw std::invalid_argument("InvertShard.settings: " + why);

@@ -70,6 +70,14 @@ class ErrorBody(BaseModel):
     error: ErrorInfo
 
 
+class JacobianPolicy(enum.StrEnum):
+    """How often the inverse's Jacobian gets fresh sensitivities (``JobOptions.jacobian``)."""
+
+    EXACT = "exact"
+    ONCE = "once"
+    REUSE = "reuse"
+
+
 class JobOptions(BaseModel):
     """Solver and sharding options of a job; every field is optional and bounded.
 
@@ -96,6 +104,13 @@ class JobOptions(BaseModel):
         default=False,
         description="Contact in the equilibrium (lip on lip, lips on the teeth): lips "
         "pressed together cannot pass into each other; slower per frame.",
+    )
+    jacobian: JacobianPolicy = Field(
+        default=JacobianPolicy.REUSE,
+        description="How often each frame's Jacobian gets fresh FEM sensitivities: 'reuse' "
+        "(carried over up to 4 frames, refreshed early when a frame struggles; about 4x "
+        "faster than 'exact' at the same marker error), 'once' (at each frame's start) or "
+        "'exact' (at every accepted Levenberg-Marquardt step).",
     )
     burn_in_frames: int = Field(
         default=5, ge=0, le=1200, description="Frames solved before a shard's first frame."

@@ -9,6 +9,7 @@ import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from physeme.api.schemas import JacobianPolicy
 from physeme.cli.common import OutputFormat, console, err_console, print_json
 
 app = typer.Typer(help="Solve a capture for muscle activations and jaw pose on this machine.")
@@ -32,6 +33,14 @@ def invert_command(
             "flesh alone, faster; lips pressed together may then pass into each other)."
         ),
     ] = False,
+    jacobian: Annotated[
+        JacobianPolicy,
+        typer.Option(
+            help="How often the Jacobian gets fresh FEM sensitivities: reuse (carried over "
+            "up to 4 frames; ~4x faster than exact at the same marker error), once (each "
+            "frame's start) or exact (every accepted LM step)."
+        ),
+    ] = JacobianPolicy.REUSE,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
     ),
@@ -55,7 +64,9 @@ def invert_command(
             capture,
             model,
             destination,
-            inverse_settings({"max_lm_iterations": max_lm_iterations, "contact": contact}),
+            inverse_settings(
+                {"max_lm_iterations": max_lm_iterations, "contact": contact, "jacobian": jacobian}
+            ),
             progress=lambda done, total: bar.update(task, completed=done, total=total),
             stride=stride,
         )

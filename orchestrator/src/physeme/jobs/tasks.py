@@ -35,6 +35,13 @@ from physeme.v1 import worker_pb2 as pb
 #: lips on the derived teeth, the worker's default stiffness and depth.
 INVERSE_CONTACT: dict[str, Any] = {"self_contact": True, "teeth": True}
 
+#: ``InverseSettings.jacobian_policy`` of each ``jacobian`` option.
+JACOBIAN_POLICY_OF_OPTION: dict[str, str] = {
+    "exact": "EXACT",
+    "once": "ONCE_PER_FRAME",
+    "reuse": "REUSE_ACROSS_FRAMES",
+}
+
 _SETTING_OF_OPTION = {
     "temporal_weight": "temporal_activation_weight",
     "activation_weight": "small_activation_weight",
@@ -143,6 +150,8 @@ def inverse_settings(options: dict[str, Any]) -> dict[str, Any]:
         settings["newton"] = {"max_iterations": int(options["max_newton_iterations"])}
     if options.get("contact"):
         settings["contact"] = INVERSE_CONTACT
+    if options.get("jacobian") is not None:
+        settings["jacobian_policy"] = JACOBIAN_POLICY_OF_OPTION[str(options["jacobian"])]
     return settings
 
 

@@ -53,6 +53,8 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "jaw_prior_weight": 1e-6,
     "max_lm_iterations": 40,
     "max_marker_rms_mm": 1e4,
+    # One shape far from the rest state: the Jacobian changes along the way.
+    "jacobian_policy": "EXACT",
 }
 
 

@@ -152,7 +152,16 @@ struct InverseOptions {
   // Hold the coordinates the KKT conditions put on their bounds constant, in
   // rounds (see the opening comment). false = Ceres' clipped steps only.
   bool bound_active_set = true;
-  JacobianPolicy jacobian_policy = JacobianPolicy::kExact;
+  // Default kReuseAcrossFrames: on speech-like sequences of the generated
+  // face it reaches the exact policy's marker RMS (120 frames: 1.158 mm with
+  // reuse, 1.155 with kExact's earlier tolerances; 30 frames: 1.203 vs 1.201)
+  // at ~4x fewer seconds per frame (physeme-bench-invert). Its frames depend
+  // on when dx/dq was last refreshed, so a shard resumed from a committed
+  // state agrees with an uninterrupted one within LM's tolerance (~one
+  // posterior std of an activation), not to the equilibrium tolerance as
+  // with kExact. Single static shapes far from the start (model fit-shape)
+  // want kExact: there the Jacobian changes along the way.
+  JacobianPolicy jacobian_policy = JacobianPolicy::kReuseAcrossFrames;
   // Start each trial equilibrium at the first-order prediction
   // x_c + (dx/dq)(q − q_c) from the last accepted iterate c (the sensitivities
   // are at hand), instead of at x_c.
