@@ -57,3 +57,29 @@ def test_bad_option_is_a_usage_error() -> None:
     result = run("worker", "ping", "--count", "0", check=False)
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
+
+
+def test_bench_invert_builds_the_face_once_and_reports_a_row(tmp_path: Path) -> None:
+    # A small face and 3 frames: the command's plumbing (generate, build, reuse, measure),
+    # not the figures.
+    args = ["bench", "invert", "--face", "4000", "--frames", "3", f"--work={tmp_path}"]
+    first = subprocess.run(
+        [str(PHYSEME), *args, "--output", "json"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=600,
+    )
+    (row,) = json.loads(first.stdout)["rows"]
+    assert row["model"] == "bundle" and row["muscles"] == 39
+    assert 2000 < row["tets"] < 8000
+    assert row["frames"] == 3 and row["converged"] == 3
+    assert row["frame_over_factor"] > 0 and row["marker_rms_mm"] < 2.0
+    manifest = tmp_path / "face-4000" / "bundle" / "manifest.json"
+    built = manifest.stat().st_mtime_ns
+    # Again, as a table: the face is reused, and every column is printed in full.
+    second = subprocess.run(
+        [str(PHYSEME), *args], capture_output=True, text=True, check=True, timeout=600
+    )
+    assert manifest.stat().st_mtime_ns == built
+    assert "frame_over_factor" in second.stdout and "marker_rms_mm" in second.stdout

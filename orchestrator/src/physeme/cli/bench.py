@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.console import Console
 from rich.table import Table
 
 from physeme.cli.common import OutputFormat, console, print_json
@@ -81,18 +82,32 @@ def _finish(
                 for c in columns
             )
         )
-    console.print(table)
+    # Not a terminal (a log, a pipe): as wide as the columns need, not cut at 80.
+    (console if console.is_terminal else Console(width=1000)).print(table)
 
 
 @app.command("invert")
 def invert_command(
+    face: Annotated[
+        list[int] | None,
+        typer.Option(
+            "--face",
+            help="Approximate tet counts of the generated face (repeatable; the default is "
+            "30000 and 100000). Each is generated and built once into --work and reused.",
+        ),
+    ] = None,
     tets: Annotated[
         list[int] | None,
-        typer.Option("--tets", help="Approximate tet counts of the face-like shell (repeatable)."),
+        typer.Option(
+            "--tets", help="Approximate tet counts of the face-like shell (repeatable, 8 muscles)."
+        ),
     ] = None,
     bundle: Annotated[
         Path | None, typer.Option(help="Measure on this model bundle instead.")
     ] = None,
+    work: Annotated[
+        Path, typer.Option(help="Where the generated faces of --face are built and kept.")
+    ] = Path("out/bench-invert"),
     frames: Annotated[int, typer.Option(min=2, help="Frames of the speech-like sequence.")] = 120,
     jacobian: Annotated[str, typer.Option(help="exact, once, reuse or all.")] = "reuse",
     variant: Annotated[
@@ -109,10 +124,11 @@ def invert_command(
     ),
     json_out: Annotated[Path | None, typer.Option(help="Also write the JSON to this file.")] = None,
 ) -> None:
-    """Inverse per frame on a warm-started speech-like sequence: median/p90 seconds per
-    frame, as a multiple of one factorization (goal ≤ 2.0), LM and Newton iterations
-    (over all frames, and per warm frame), cold vs warm start, peak memory, per option
-    set (--variant). Each size runs in its own process."""
+    """Inverse per frame on a warm-started speech-like sequence (forward-simulated on the
+    model, 0.5 mm marker noise): median/p90 seconds per frame, as a multiple of one
+    factorization (goal ≤ 2.0), LM and Newton iterations (over all frames, and per warm
+    frame), cold vs warm start, peak memory, per option set (--variant). By default on
+    the generated face at ~30k and ~100k tets; each model runs in its own process."""
     binary = str(find_executable("physeme-bench-invert"))
     variants = variant or ["default"]
     for v in variants:
@@ -121,11 +137,16 @@ def invert_command(
     common = ["--frames", str(frames), "--jacobian", jacobian, "--output", "json"]
     for v in variants:
         common += ["--variant", v]
-    runs = (
-        [["--bundle", str(bundle)]]
-        if bundle
-        else [["--tets", str(n)] for n in (tets or [30_000, 100_000])]
-    )
+    runs: list[list[str]] = []
+    if bundle:
+        runs.append(["--bundle", str(bundle)])
+    runs += [["--tets", str(n)] for n in tets or []]
+    for n in face if face is not None else ([] if bundle or tets else [30_000, 100_000]):
+        root = work / f"face-{n}"
+        if not (root / "bundle" / "manifest.json").is_file():
+            with console.status(f"generating and building the face at ~{n} tets in {root}"):
+                bench_dynamics.build_generated_face(root, n)
+        runs.append(["--bundle", str(root / "bundle")])
     rows: list[dict[str, Any]] = []
     for run in runs:
         with console.status(f"measuring {' '.join(run)}"):
