@@ -626,13 +626,24 @@ std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeM
   // {s_k > −δ_k}, which lie |δ_i e_j + δ_j e_i| / sin θ from the corner
   // (θ the corner's angle, e_i, e_j unit vectors along its edges, δ_i, δ_j
   // the blend widths of those edges).
-  double mean = 0.0;
+  // Grid cells of the median box size. The median, not the mean: one box
+  // blown up by a diverging Newton iterate (a triangle stretched to metres,
+  // a sliver whose corner reach is long) would set a mean cell far off the
+  // rest's size. Boxes spanning more than kMaxCellsPerBox cells are not put
+  // in the grid but tested against every vertex, so the grid holds
+  // O(#triangles) entries whatever x is (an earlier rule inserted such a box
+  // into every cell it spans and ran a worker out of memory).
+  constexpr double kMaxCellsPerBox = 512.0;
   std::vector<Eigen::AlignedBox3d> boxes(triangles_.rows());
+  std::vector<double> sizes;
+  sizes.reserve(triangles_.rows());
   for (int t = 0; t < triangles_.rows(); ++t) {
     boxes[t] = ReachBox(x, t);
-    if (!boxes[t].isEmpty()) mean += boxes[t].sizes().maxCoeff();
+    if (!boxes[t].isEmpty()) sizes.push_back(boxes[t].sizes().maxCoeff());
   }
-  const double cell = mean / triangles_.rows();
+  if (sizes.empty()) return out;
+  std::nth_element(sizes.begin(), sizes.begin() + sizes.size() / 2, sizes.end());
+  const double cell = sizes[sizes.size() / 2];
   if (!(cell > 0.0) || !std::isfinite(cell)) return out;
   auto key = [cell](const Eigen::Vector3d& p) {
     return CellKey{static_cast<long>(std::floor(p.x() / cell)),
@@ -640,8 +651,14 @@ std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeM
                    static_cast<long>(std::floor(p.z() / cell))};
   };
   std::unordered_map<CellKey, std::vector<int>, CellHash> grid;
+  std::vector<int> oversized;
   for (int t = 0; t < triangles_.rows(); ++t) {
     if (boxes[t].isEmpty()) continue;
+    const Eigen::Array3d span = (boxes[t].sizes() / cell).array().floor() + 2.0;
+    if (span.prod() > kMaxCellsPerBox) {
+      oversized.push_back(t);
+      continue;
+    }
     const CellKey lo = key(boxes[t].min());
     const CellKey hi = key(boxes[t].max());
     for (long i = lo.x; i <= hi.x; ++i)
@@ -650,16 +667,17 @@ std::vector<std::pair<int, int>> SurfaceContact::RawCandidates(const mesh::NodeM
   }
   for (int v : vertices_) {
     const Eigen::Vector3d p = x.row(v).transpose();
-    auto it = grid.find(key(p));
-    if (it == grid.end()) continue;
     const std::vector<int>& near = nearby_[v];
-    for (int t : it->second) {
-      if (!boxes[t].contains(p)) continue;
-      bool adjacent = false;
-      for (int k = 0; k < 3 && !adjacent; ++k)
-        adjacent = std::binary_search(near.begin(), near.end(), triangles_(t, k));
-      if (!adjacent) out.emplace_back(v, t);
-    }
+    auto consider = [&](int t) {
+      if (!boxes[t].contains(p)) return;
+      for (int k = 0; k < 3; ++k)
+        if (std::binary_search(near.begin(), near.end(), triangles_(t, k))) return;
+      out.emplace_back(v, t);
+    };
+    auto it = grid.find(key(p));
+    if (it != grid.end())
+      for (int t : it->second) consider(t);
+    for (int t : oversized) consider(t);
   }
   return out;
 }

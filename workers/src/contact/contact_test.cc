@@ -324,6 +324,43 @@ TEST(SurfaceContact, NoContactAtRestAndGradientMatchesFiniteDifferences) {
   EXPECT_LT(worst, 1e-5 * g.norm());
 }
 
+TEST(SurfaceContact, AStretchedTriangleKeepsThePairSearchBoundedAndComplete) {
+  // The pressed blocks of the test above, then one bottom vertex of the lower
+  // block (far from the contact) thrown 7 m away, as a diverging Newton
+  // iterate can: its triangles' boxes span metres. The search must still find
+  // every pair it found before that does not involve those triangles, and
+  // the stretched triangles' own pairs (their boxes hold most vertices),
+  // without putting metre-sized boxes into a millimetre grid (which ran a
+  // worker out of memory).
+  const mesh::TetMesh mesh = TwoBlocks(0.001);
+  SurfaceContact contact(mesh, mesh.surface_triangles(), ContactOptions{});
+  mesh::NodeMatrix x = mesh.rest_positions();
+  for (int i = 0; i < x.rows(); ++i)
+    if (x(i, 2) > 0.0045) x(i, 2) -= 0.0014;
+  contact.UpdateCandidates(x);
+  const std::vector<std::pair<int, int>> before = contact.candidates();
+  ASSERT_GT(before.size(), 8u);
+  int thrown = -1;
+  for (int v : contact.vertices())
+    if (x(v, 2) < 1e-9 && std::abs(x(v, 0) - 0.005) < 2e-3 && std::abs(x(v, 1) - 0.005) < 2e-3)
+      thrown = v;
+  ASSERT_GE(thrown, 0);
+  x.row(thrown) += Eigen::RowVector3d(3.0, -4.0, -5.0);
+  contact.UpdateCandidates(x);
+  const std::vector<std::pair<int, int>>& after = contact.candidates();
+  const mesh::TriangleMatrix& tri = mesh.surface_triangles();
+  auto touches = [&](int t) { return (tri.row(t).array() == thrown).any(); };
+  for (const auto& pair : before) {
+    if (pair.first == thrown || touches(pair.second)) continue;
+    EXPECT_TRUE(std::find(after.begin(), after.end(), pair) != after.end())
+        << "lost pair (" << pair.first << ", " << pair.second << ")";
+  }
+  int stretched_pairs = 0;
+  for (const auto& pair : after) stretched_pairs += touches(pair.second) ? 1 : 0;
+  EXPECT_GT(stretched_pairs, 0);
+  EXPECT_TRUE(std::isfinite(contact.Evaluate(x, nullptr, nullptr).energy));
+}
+
 TEST(SurfaceContact, SelfContactEnergyIsSmoothAlongAPathThroughNewPairs) {
   // The upper block descends 3.6 mm through a 1 mm gap, tilted, with a
   // wobble, its bottom vertices passing max_depth (2 mm) deep: pairs enter
