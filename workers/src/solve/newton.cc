@@ -86,6 +86,7 @@ bool QuasistaticSolver::FactorStiffness(const mesh::NodeMatrix& x, const Eigen::
                                         NewtonSummary* summary) {
   bool ok = cholesky_.Factorize(stiffness_);
   summary->factorizations += 1;
+  summary->failed_factorizations += ok ? 0 : 1;
   summary->factor_seconds += cholesky_.factorize_seconds();
   if (!ok && kind == HessianKind::kExact && allow_projected_fallback) {
     const fem::AssemblySummary a =
@@ -93,6 +94,7 @@ bool QuasistaticSolver::FactorStiffness(const mesh::NodeMatrix& x, const Eigen::
     summary->assembly_seconds += a.seconds;
     ok = cholesky_.Factorize(stiffness_);
     summary->factorizations += 1;
+    summary->failed_factorizations += ok ? 0 : 1;
     summary->factor_seconds += cholesky_.factorize_seconds();
     summary->projected_fallbacks += 1;
   }
@@ -101,7 +103,8 @@ bool QuasistaticSolver::FactorStiffness(const mesh::NodeMatrix& x, const Eigen::
 }
 
 int QuasistaticSolver::Pcg(const Eigen::VectorXd& rhs, double tolerance,
-                           Eigen::VectorXd* solution) const {
+                           Eigen::VectorXd* solution, bool* indefinite) const {
+  *indefinite = false;
   const auto k = stiffness_.selfadjointView<Eigen::Upper>();
   Eigen::VectorXd x = Eigen::VectorXd::Zero(rhs.size());
   Eigen::VectorXd r = rhs;
@@ -112,7 +115,10 @@ int QuasistaticSolver::Pcg(const Eigen::VectorXd& rhs, double tolerance,
   for (int it = 1; it <= options_.pcg_max_iterations; ++it) {
     q.noalias() = k * p;
     const double pq = p.dot(q);
-    if (!(pq > 0.0)) return -it;  // Not SPD along p.
+    if (!(pq > 0.0)) {  // Not SPD along p.
+      *indefinite = true;
+      return -it;
+    }
     const double alpha = rz / pq;
     x.noalias() += alpha * p;
     r.noalias() -= alpha * q;
@@ -206,20 +212,32 @@ NewtonSummary QuasistaticSolver::Solve(const Eigen::VectorXd& activations,
     }
     // Newton direction K p = f for the Hessian `kind`; false when K is
     // singular or p is not a descent direction.
+    bool factor_next_direction = false;
     auto direction = [&](HessianKind kind) {
       s.assembly_seconds += assembler_.Evaluate(*x, activations, kind, nullptr, &stiffness_).seconds;
       bool solved = false;
-      if (options_.linear_solver == LinearSolverType::kPcgWithPreviousFactor && have_factor_) {
+      if (options_.linear_solver == LinearSolverType::kPcgWithPreviousFactor && have_factor_ &&
+          !std::exchange(factor_next_direction, false)) {
         const auto t = Clock::now();
         // Inexact Newton: the linear residual f − K p is (to first order)
         // the force after the step, so solving below half the Newton
         // tolerance buys nothing.
         const double target =
             std::max(options_.pcg_relative_tolerance * residual, 0.5 * tolerance);
-        const int it = Pcg(f, target, &step);
+        bool indefinite = false;
+        const int it = Pcg(f, target, &step, &indefinite);
         s.linear_solve_seconds += SecondsSince(t);
         s.pcg_iterations += std::abs(it);
         solved = it > 0;
+        // CG met negative curvature: this exact K is not SPD, so factoring
+        // it would fail too; the caller falls back to the projected K and
+        // factors that at once, which saves the doomed factorization (on the
+        // ~95k generated face most warm trial points came here, each paying
+        // a failed and a projected factorization).
+        if (!solved && indefinite && kind == HessianKind::kExact) {
+          factor_next_direction = true;
+          return false;
+        }
       }
       if (!solved) {
         if (!FactorStiffness(*x, activations, kind, true, &s)) return false;

@@ -154,6 +154,45 @@ TEST(NewtonTest, RecoversFromInvertedElements) {
   EXPECT_LT((x - mesh.rest_positions()).cwiseAbs().maxCoeff(), 1e-9);
 }
 
+// The exact Hessian first (projected_hessian = false) with PCG on a cached
+// factorization, from inverted elements: the exact K is indefinite there.
+// CG meets the negative curvature and the projected K is factored at once;
+// no factorization is spent on the indefinite exact K (each such iteration
+// used to cost a failed and a projected factorization).
+TEST(NewtonTest, PcgMeetingNegativeCurvatureFactorsTheProjectedHessianAtOnce) {
+  mesh::BlockOptions b;
+  b.nx = 5;
+  b.ny = 3;
+  b.nz = 3;
+  b.size = Eigen::Vector3d(0.05, 0.03, 0.03);
+  mesh::TetMeshInput in = mesh::MakeBlock(b);
+  in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) {
+    return p.x() < 1e-9 || p.x() > 0.05 - 1e-9;
+  });
+  const mesh::TetMesh mesh = mesh::TetMesh::Create(in);
+  const fem::Assembler assembler(mesh, fem::Materials{});
+  NewtonOptions o = Tight();
+  o.projected_hessian = false;
+  o.linear_solver = LinearSolverType::kPcgWithPreviousFactor;
+  QuasistaticSolver solver(assembler, o);
+  NodeMatrix inverted = mesh.rest_positions();
+  const int i1 = 2 + 6 * (1 + 4 * 1), i2 = 3 + 6 * (2 + 4 * 2);
+  inverted(i1, 0) += 0.018;
+  inverted(i1, 1) += 0.012;
+  inverted(i2, 2) -= 0.016;
+  ASSERT_LT(MinJ(mesh, inverted), 0.0);
+  NodeMatrix x = inverted;  // The first solve leaves its last factorization cached ...
+  ASSERT_EQ(solver.Solve(Eigen::VectorXd(), Eigen::Vector3d::Zero(), &x).status,
+            NewtonStatus::kConverged);
+  x = inverted;  // ... which the second one's PCG uses.
+  const NewtonSummary s = solver.Solve(Eigen::VectorXd(), Eigen::Vector3d::Zero(), &x);
+  EXPECT_EQ(s.status, NewtonStatus::kConverged) << s.message;
+  EXPECT_GT(s.projected_fallbacks, 0);
+  EXPECT_GT(s.factorizations, 0);
+  EXPECT_EQ(s.failed_factorizations, 0);
+  EXPECT_LT((x - mesh.rest_positions()).cwiseAbs().maxCoeff(), 1e-9);
+}
+
 class MuscleBundleTest : public ::testing::Test {
  protected:
   MuscleBundleTest() : mesh_(Make()), assembler_(mesh_, fem::Materials{}) {}

@@ -18,7 +18,9 @@
 // recent factorization this solver holds (from an earlier iteration or frame,
 // or from ComputeSensitivities), refactoring only when CG does not reach its
 // tolerance within pcg_max_iterations — "factorizations per frame" is the cost
-// it avoids. With chord_contraction > 0, iterations first try chord steps
+// it avoids; where CG meets negative curvature on the exact K (not SPD), the
+// projected K is factored at once instead of trying to factor the exact one.
+// With chord_contraction > 0, iterations first try chord steps
 // p = K_cached⁻¹ f with whatever factorization is cached (no assembly at all)
 // while each one contracts ‖f‖ enough.
 //
@@ -120,6 +122,7 @@ struct NewtonSummary {
   std::string message;          // Human-readable outcome.
   int iterations = 0;           // Newton steps taken.
   int factorizations = 0;       // Numeric Cholesky factorizations.
+  int failed_factorizations = 0;  // Of which found K not positive definite.
   int pcg_iterations = 0;       // CG iterations over all steps.
   int backtracks = 0;           // Line-search step halvings over all steps.
   int projected_fallbacks = 0;  // Exact K was not SPD → projected.
@@ -178,8 +181,11 @@ class QuasistaticSolver {
   bool FactorStiffness(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
                        material::HessianKind kind, bool allow_projected_fallback,
                        NewtonSummary* summary);
-  // PCG on stiffness_ preconditioned by cholesky_; returns iterations or −1.
-  int Pcg(const Eigen::VectorXd& rhs, double tolerance, Eigen::VectorXd* solution) const;
+  // PCG on stiffness_ preconditioned by cholesky_; returns iterations, or
+  // −iterations on failure with *indefinite set when it met negative
+  // curvature (stiffness_ is not SPD).
+  int Pcg(const Eigen::VectorXd& rhs, double tolerance, Eigen::VectorXd* solution,
+          bool* indefinite) const;
 
   const fem::Assembler& assembler_;
   NewtonOptions options_;
