@@ -194,6 +194,9 @@ def test_fit_recovers_a_shape_the_model_made(
     fit = fit_shape(imported, target)
     assert fit.displacement_rms_mm > 1.0
     assert fit.rms_mm < 0.1 * fit.displacement_rms_mm and fit.explained > 0.9
+    # The reported fit is the equilibrium the inverse solved (the same markers' RMS).
+    assert fit.inverse_rms_mm is not None
+    assert abs(fit.rms_mm - fit.inverse_rms_mm) < 0.02 + 0.05 * fit.rms_mm
     assert abs(fit.jaw_opening_deg - 6.0) < 1.5
 
 

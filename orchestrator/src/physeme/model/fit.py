@@ -180,18 +180,35 @@ def _solve(
     return rows[-1]
 
 
+#: Frames of the forward ramp from the rest state to the fit when the fit has contact:
+#: each frame is warm-started from the one before, so the lips reach the fitted state
+#: pressed against each other and the teeth instead of jumping through them.
+CONTACT_RAMP_FRAMES = 8
+
+
 def _forward(
     worker: ModelWorker,
     model: ModelBundle,
     activations: FloatArray,
     jaw: FloatArray,
     timeout_s: float = 600.0,
+    contact: dict[str, Any] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """(markers M × 3, nodes N × 3) in mm at the equilibrium of (activations, jaw)."""
+    """(markers M × 3, nodes N × 3) in mm at the equilibrium of (activations, jaw),
+    with ``contact`` (``ContactSettings`` fields) in it when given: the same equilibrium
+    the inverse solved, so the reported fit is the one it found."""
+    steps = CONTACT_RAMP_FRAMES if contact else 1
     request = pb.Forward(
-        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=jaw.tolist())],
+        frames=[
+            pb.ForwardInput(
+                activations=(activations * k / steps).tolist(), jaw=(jaw * k / steps).tolist()
+            )
+            for k in range(1, steps + 1)
+        ],
         include_nodes=True,
     )
+    if contact:
+        request.contact.CopyFrom(pb.ContactSettings(**contact))
     markers: FloatArray | None = None
     nodes: FloatArray | None = None
     for reply in worker.process.stream(
@@ -243,7 +260,9 @@ def fit_shape(
         row = _solve(worker, model, target_mm, options, neutral_mm, stages, reply_timeout_s)
         activations = np.asarray(row.activations, dtype=np.float64)
         jaw = np.asarray(row.jaw, dtype=np.float64)
-        fit_mm, nodes_mm = _forward(worker, model, activations, jaw, reply_timeout_s)
+        fit_mm, nodes_mm = _forward(
+            worker, model, activations, jaw, reply_timeout_s, contact=options.get("contact")
+        )
     finally:
         worker.close()
     error = np.linalg.norm(fit_mm - target_mm, axis=1)
