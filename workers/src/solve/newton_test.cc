@@ -128,7 +128,9 @@ TEST(NewtonTest, UniaxialStretchMatchesTheScalarRootFindAndClosedForm) {
   }
 }
 
-TEST(NewtonTest, RecoversFromInvertedElements) {
+// A 5 × 3 × 3 block clamped at both ends, and a state with two interior
+// nodes pushed through their neighbours (inverted elements).
+mesh::TetMesh ClampedBlock() {
   mesh::BlockOptions b;
   b.nx = 5;
   b.ny = 3;
@@ -138,14 +140,22 @@ TEST(NewtonTest, RecoversFromInvertedElements) {
   in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) {
     return p.x() < 1e-9 || p.x() > 0.05 - 1e-9;
   });
-  const mesh::TetMesh mesh = mesh::TetMesh::Create(in);
-  const fem::Assembler assembler(mesh, fem::Materials{});
+  return mesh::TetMesh::Create(in);
+}
+
+NodeMatrix InvertedState(const mesh::TetMesh& mesh) {
   NodeMatrix x = mesh.rest_positions();
-  // Push two interior nodes through their neighbours.
   const int i1 = 2 + 6 * (1 + 4 * 1), i2 = 3 + 6 * (2 + 4 * 2);
   x(i1, 0) += 0.018;
   x(i1, 1) += 0.012;
   x(i2, 2) -= 0.016;
+  return x;
+}
+
+TEST(NewtonTest, RecoversFromInvertedElements) {
+  const mesh::TetMesh mesh = ClampedBlock();
+  const fem::Assembler assembler(mesh, fem::Materials{});
+  NodeMatrix x = InvertedState(mesh);
   ASSERT_LT(MinJ(mesh, x), 0.0);
   QuasistaticSolver solver(assembler, Tight());
   const NewtonSummary s = solver.Solve(Eigen::VectorXd(), Eigen::Vector3d::Zero(), &x);
@@ -158,28 +168,15 @@ TEST(NewtonTest, RecoversFromInvertedElements) {
 // factorization, from inverted elements: the exact K is indefinite there.
 // CG meets the negative curvature and the projected K is factored at once;
 // no factorization is spent on the indefinite exact K (each such iteration
-// used to cost a failed and a projected factorization).
+// used to cost a failed and a projected factorization: 8 failed here).
 TEST(NewtonTest, PcgMeetingNegativeCurvatureFactorsTheProjectedHessianAtOnce) {
-  mesh::BlockOptions b;
-  b.nx = 5;
-  b.ny = 3;
-  b.nz = 3;
-  b.size = Eigen::Vector3d(0.05, 0.03, 0.03);
-  mesh::TetMeshInput in = mesh::MakeBlock(b);
-  in.fixed_nodes = mesh::NodesWhere(in.rest_positions, [](const Eigen::Vector3d& p) {
-    return p.x() < 1e-9 || p.x() > 0.05 - 1e-9;
-  });
-  const mesh::TetMesh mesh = mesh::TetMesh::Create(in);
+  const mesh::TetMesh mesh = ClampedBlock();
   const fem::Assembler assembler(mesh, fem::Materials{});
   NewtonOptions o = Tight();
   o.projected_hessian = false;
   o.linear_solver = LinearSolverType::kPcgWithPreviousFactor;
   QuasistaticSolver solver(assembler, o);
-  NodeMatrix inverted = mesh.rest_positions();
-  const int i1 = 2 + 6 * (1 + 4 * 1), i2 = 3 + 6 * (2 + 4 * 2);
-  inverted(i1, 0) += 0.018;
-  inverted(i1, 1) += 0.012;
-  inverted(i2, 2) -= 0.016;
+  const NodeMatrix inverted = InvertedState(mesh);
   ASSERT_LT(MinJ(mesh, inverted), 0.0);
   NodeMatrix x = inverted;  // The first solve leaves its last factorization cached ...
   ASSERT_EQ(solver.Solve(Eigen::VectorXd(), Eigen::Vector3d::Zero(), &x).status,
