@@ -108,7 +108,7 @@ class JobOptions(BaseModel):
     jacobian: JacobianPolicy = Field(
         default=JacobianPolicy.REUSE,
         description="How often each frame's Jacobian gets fresh FEM sensitivities: 'reuse' "
-        "(carried over up to 4 frames, refreshed early when a frame struggles; about 4x "
+        "(carried over up to 4 frames, refreshed early when a frame struggles; about 3x "
         "faster than 'exact' at the same marker error), 'once' (at each frame's start) or "
         "'exact' (at every accepted Levenberg-Marquardt step).",
     )

@@ -37,7 +37,7 @@ def invert_command(
         JacobianPolicy,
         typer.Option(
             help="How often the Jacobian gets fresh FEM sensitivities: reuse (carried over "
-            "up to 4 frames; ~4x faster than exact at the same marker error), once (each "
+            "up to 4 frames; ~3x faster than exact at the same marker error), once (each "
             "frame's start) or exact (every accepted LM step)."
         ),
     ] = JacobianPolicy.REUSE,

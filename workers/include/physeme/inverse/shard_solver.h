@@ -152,10 +152,10 @@ struct InverseOptions {
   // Hold the coordinates the KKT conditions put on their bounds constant, in
   // rounds (see the opening comment). false = Ceres' clipped steps only.
   bool bound_active_set = true;
-  // Default kReuseAcrossFrames: on speech-like sequences of the generated
-  // face it reaches the exact policy's marker RMS (120 frames: 1.158 mm with
-  // reuse, 1.155 with kExact's earlier tolerances; 30 frames: 1.203 vs 1.201)
-  // at ~4x fewer seconds per frame (physeme-bench-invert). Its frames depend
+  // Default kReuseAcrossFrames: on a speech-like sequence of the generated
+  // face (26.6k tets, 30 frames, physeme-bench-invert) it reaches the exact
+  // policy's marker RMS (1.203 mm against 1.201) at ~3x fewer seconds per
+  // frame (5.97 against 18.5 factorizations' worth). Its frames depend
   // on when dx/dq was last refreshed, so a shard resumed from a committed
   // state agrees with an uninterrupted one within LM's tolerance (~one
   // posterior std of an activation), not to the equilibrium tolerance as
