@@ -534,6 +534,26 @@ MarkerResponse ShardSolver::Respond(const Eigen::VectorXd& activations, const Ei
 }
 
 FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
+  FrameResult first = SolveFrameOnce(observed, options_.jacobian_policy);
+  const bool retry = options_.jacobian_policy != JacobianPolicy::kExact &&
+                     (first.status == FrameStatus::kNotConverged ||
+                      first.status == FrameStatus::kFailedEquilibrium);
+  if (!retry) return first;
+  // A failed frame left the state untouched (and asked for fresh dx/dq).
+  --frame_counter_;
+  FrameResult second = SolveFrameOnce(observed, JacobianPolicy::kExact);
+  second.lm_iterations += first.lm_iterations;
+  second.newton_iterations += first.newton_iterations;
+  second.equilibrium_solves += first.equilibrium_solves;
+  second.sensitivity_solves += first.sensitivity_solves;
+  second.factorizations += first.factorizations;
+  second.seconds += first.seconds;
+  second.equilibrium_seconds += first.equilibrium_seconds;
+  second.sensitivity_seconds += first.sensitivity_seconds;
+  return second;
+}
+
+FrameResult ShardSolver::SolveFrameOnce(const MarkerFrame& observed, JacobianPolicy policy) {
   const auto t0 = Clock::now();
   const int num_markers = model_.num_markers();
   if (observed.rows() != num_markers)
@@ -586,7 +606,7 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
   Eigen::VectorXd a = state_.activations;
   Eigen::Vector3d theta = state_.jaw;
   // Which sensitivities this frame may start from.
-  switch (options_.jacobian_policy) {
+  switch (policy) {
     case JacobianPolicy::kExact:
     case JacobianPolicy::kOncePerFrame:
       impl_->refresh = true;
@@ -600,7 +620,7 @@ FrameResult ShardSolver::SolveFrame(const MarkerFrame& observed) {
     impl_->dx_dq_age = 0;
     impl_->refresh = false;
   }
-  FrameEvaluation evaluation(model_, impl_->solver.get(), options_.jacobian_policy,
+  FrameEvaluation evaluation(model_, impl_->solver.get(), policy,
                              options_.predict_equilibrium, &impl_->dx_dq, a.data(), theta.data(),
                              state_.x);
   Eigen::VectorXd lower(n + 3), upper(n + 3);

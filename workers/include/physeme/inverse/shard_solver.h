@@ -257,8 +257,11 @@ class ShardSolver {
   const InverseState& state() const { return state_; }
 
   // Solves one frame from the current state; on kConverged the state becomes
-  // this frame's solution. Throws std::invalid_argument if `observed` is not
-  // #markers × 3.
+  // this frame's solution. Under an approximate Jacobian policy a frame that
+  // does not converge (contact engaging, a jump in the markers: an old
+  // Jacobian misleads LM) is solved once more from the same start with
+  // exact Jacobians; the result counts both attempts.
+  // Throws std::invalid_argument if `observed` is not #markers × 3.
   FrameResult SolveFrame(const MarkerFrame& observed);
 
   // A shard: Reset(warm_start or RestState), then SolveFrame for every frame
@@ -278,6 +281,9 @@ class ShardSolver {
   const FaceModel& model() const { return model_; }
 
  private:
+  // One attempt at a frame under `policy`.
+  FrameResult SolveFrameOnce(const MarkerFrame& observed, JacobianPolicy policy);
+
   struct Impl;
   const FaceModel& model_;
   InverseOptions options_;
