@@ -250,10 +250,14 @@ def test_cancel_stops_within_seconds_and_writes_nothing_after(
     job_id = submit_job(sessions, tiny_model, tiny_capture, "cancelled")
     runner = JobRunner(sessions, local2, FAST)
     background = Background(runner, job_id)
-    wait_for(lambda: frame_count(sessions, job_id) >= 4, 60, "4 committed frames")
-    # What the REST API's cancel does, in one transaction.
+    wait_for(lambda: frame_count(sessions, job_id) >= 2, 60, "2 committed frames")
+    # What the REST API's cancel does, in one transaction. A shard the fast tiny job
+    # completed before it stays completed; every other one is cancelled.
     with sessions.begin() as session:
         job = get_job(session, job_id, for_update=True)
+        completed = {
+            s.id for s in list_shards(session, job_id) if s.state is ShardState.COMPLETED
+        }
         transition(job, JobState.CANCELLED, reason="cancelled by the test")
         cancel_shards(session, job_id)
     cancelled_at = time.monotonic()
@@ -266,7 +270,11 @@ def test_cancel_stops_within_seconds_and_writes_nothing_after(
     assert frame_count(sessions, job_id) == written
     with sessions() as session:
         assert get_job(session, job_id).state is JobState.CANCELLED
-        assert {s.state for s in list_shards(session, job_id)} == {ShardState.CANCELLED}
+        shards = list_shards(session, job_id)
+        assert len(completed) < len(shards)
+        for shard in shards:
+            expected = ShardState.COMPLETED if shard.id in completed else ShardState.CANCELLED
+            assert shard.state is expected, (shard.id, shard.state)
     # The workers are idle again and usable by the next job.
     assert local2.free_slots() == 2 and local2.running() == 0
 
