@@ -256,8 +256,15 @@ def tiny_capture(
     return Capture(path=path, sha256=sha, frames=TAKE_FRAMES)
 
 
-#: Job options of every test job: two shards with a short burn-in.
-JOB_OPTIONS = {"shard_count": 2, "burn_in_frames": 3, "max_lm_iterations": 50}
+#: Job options of every test job: two shards with a short burn-in, exact Jacobians.
+#: Exact keeps the tiny job slow enough (about a second) for the cancel and kill tests
+#: to land mid-run; with the default reuse policy it finished before the cancel in CI.
+JOB_OPTIONS = {
+    "shard_count": 2,
+    "burn_in_frames": 3,
+    "max_lm_iterations": 50,
+    "jacobian": "exact",
+}
 
 
 def register_tiny(
