@@ -2,10 +2,10 @@
 //
 //   physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] [--muscles M]
 //                        [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C]
-//                        [--no-predict] [--variant default|previous]...
+//                        [--no-predict] [--no-secant] [--max-jacobian-age A] [--variant default|previous]...
 //                        [--newton-abs-tol N] [--newton-rel-tol R] [--step-tol-mm S]
 //                        [--pcg-rel-tol R] [--chord C] [--model-decrease-tol T]
-//                        [--profile] [--output table|json]
+//                        [--profile] [--per-frame] [--output table|json]
 //
 // For each face-like shell (default 10000 tets; M muscle bands tiling its outer
 // two thirds, 96 markers on a grid 2 mm off the skin) or the model bundle at
@@ -15,9 +15,9 @@
 // speed, not accuracy: see inverse_test for recovery without inverse crime),
 // σ = S mm Gaussian noise is added per axis, and the sequence is inverted
 // warm-started frame to frame, once per option set (--variant, repeatable:
-// "default" = InverseOptions' defaults, "previous" = the earlier defaults,
-// equilibria to 1e-7 N and model_decrease_tolerance 5e-3; default: only
-// "default") and Jacobian policy (inverse::JacobianPolicy: exact, once per
+// "default" = InverseOptions' defaults, "previous" = the defaults before the
+// secant predictions: no secant_updates, equilibria to 3e-2 N,
+// model_decrease_tolerance 2e-2; default: only "default") and Jacobian policy (inverse::JacobianPolicy: exact, once per
 // frame, reused across frames), in this process, so rows compare on the same
 // machine state. The --newton-*/--step-tol-mm/--pcg-rel-tol/--chord/
 // --model-decrease-tol flags override the "default" set (to explore). Reported per row:
@@ -78,11 +78,15 @@ struct Config {
   std::string jacobian = "all";
   int cold_frames = 5;
   bool predict = true;
+  bool secant = true;  // InverseOptions::secant_updates
+  int max_jacobian_age = -1;  // < 0: the default's.
   bool json = false;
   bool profile = false;
+  // Print every frame's counts and seconds (stderr), not every 10th frame's summary.
+  bool per_frame = false;
   // Option sets to measure, each once per policy: "default" (InverseOptions
-  // as they are) and/or "previous" (the earlier defaults: equilibria to
-  // ‖f‖ ≤ 1e-7 N, model_decrease_tolerance 5e-3).
+  // as they are) and/or "previous" (the defaults before secant predictions:
+  // secant_updates off, ‖f‖ ≤ 3e-2 N, model_decrease_tolerance 2e-2).
   std::vector<std::string> variants;
   double newton_relative_tolerance = -1;  // < 0: the default's.
   double newton_absolute_tolerance = -1;  // < 0: the default's.
@@ -198,10 +202,9 @@ double Percentile(std::vector<double> v, double q) {
   return v[lo] + (pos - lo) * (v[hi] - v[lo]);
 }
 
-// InverseOptions::DefaultNewton before the marker-level equilibrium
-// tolerance (the "previous" variant, and the forward simulation of the
-// observed frames).
-solve::NewtonOptions PreviousNewton() {
+// The forward simulation of the observed frames: DefaultNewton to 1e-7 N
+// (the inverse's equilibria are looser, see DefaultNewton).
+solve::NewtonOptions ForwardNewton() {
   solve::NewtonOptions o = inverse::InverseOptions::DefaultNewton();
   o.absolute_tolerance = 1e-7;
   o.relative_tolerance = 1e-4;
@@ -221,7 +224,7 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
   mesh::NodeMatrix x_mid;
   {
     // Tight (the inverse's equilibria are looser, see DefaultNewton).
-    solve::QuasistaticSolver forward(model.assembler(), PreviousNewton());
+    solve::QuasistaticSolver forward(model.assembler(), ForwardNewton());
     std::mt19937 rng(7);
     std::normal_distribution<double> noise(0.0, cfg.noise_mm * 1e-3);
     for (int f = 0; f < cfg.frames; ++f) {
@@ -269,9 +272,12 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     inverse::InverseOptions options;
     options.jacobian_policy = policy;
     options.predict_equilibrium = cfg.predict;
+    options.secant_updates = cfg.secant;
+    if (cfg.max_jacobian_age >= 0) options.max_jacobian_age_frames = cfg.max_jacobian_age;
     if (variant == "previous") {
-      options.newton = PreviousNewton();
-      options.model_decrease_tolerance = 5e-3;
+      options.secant_updates = false;
+      options.newton.absolute_tolerance = 3e-2;
+      options.model_decrease_tolerance = 2e-2;
     } else {
       if (cfg.newton_relative_tolerance >= 0)
         options.newton.relative_tolerance = cfg.newton_relative_tolerance;
@@ -320,7 +326,17 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
       sens += r.sensitivity_solves;
       factors += r.factorizations;
       if (r.frame % kFactorSampleFrames == 0) sample_factor();
-      if (r.frame % 10 == 0)
+      if (cfg.per_frame)
+        std::fprintf(stderr,
+                     "  [%s] frame %3d: %s, %.3f s (%.2f factorizations: equilibria %.3f s, "
+                     "sensitivities %.3f s), RMS %.3f mm, %d LM, %d equilibria, %d Newton, "
+                     "%d sensitivity solves, %d factorizations\n",
+                     policy_name, r.frame, inverse::FrameStatusName(r.status), r.seconds,
+                     r.seconds / Percentile(factor_times, 0.5), r.equilibrium_seconds,
+                     r.sensitivity_seconds, r.marker_rms_mm, r.lm_iterations,
+                     r.equilibrium_solves, r.newton_iterations, r.sensitivity_solves,
+                     r.factorizations);
+      else if (r.frame % 10 == 0)
         std::fprintf(stderr, "  [%s] frame %d: %s, %.3f s, RMS %.3f mm, %d LM, %d Newton\n",
                      policy_name, r.frame, inverse::FrameStatusName(r.status), r.seconds,
                      r.marker_rms_mm, r.lm_iterations, r.newton_iterations);
@@ -366,7 +382,7 @@ void Profile(const inverse::FaceModel& model, const Config& cfg) {
   MakeSequence(std::max(cfg.frames, 2), n, model.jaw_limits(), &a, &theta);
   const int mid = std::max(cfg.frames, 2) / 2;
   mesh::NodeMatrix x = inverse::ShardSolver::RestState(model).x;
-  solve::QuasistaticSolver solver(model.assembler(), PreviousNewton());  // Tight.
+  solve::QuasistaticSolver solver(model.assembler(), ForwardNewton());  // Tight.
   solver.Solve(a[mid], theta[mid], &x);
   const fem::Assembler& as = model.assembler();
   fem::StiffnessMatrix k = as.MakeStiffness();
@@ -488,9 +504,9 @@ int Usage() {
   std::fprintf(stderr,
                "usage: physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] "
                "[--muscles M] [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C] "
-               "[--no-predict] [--variant default|previous]... [--newton-abs-tol N] "
+               "[--no-predict] [--no-secant] [--max-jacobian-age A] [--variant default|previous]... [--newton-abs-tol N] "
                "[--newton-rel-tol R] [--step-tol-mm S] [--pcg-rel-tol R] [--chord C] "
-               "[--model-decrease-tol T] [--profile] [--output table|json]\n");
+               "[--model-decrease-tol T] [--profile] [--per-frame] [--output table|json]\n");
   return 2;
 }
 
@@ -565,6 +581,16 @@ int main(int argc, char** argv) {
                                    : cfg.model_decrease_tolerance) = v;
     } else if (arg == "--profile") {
       cfg.profile = true;
+    } else if (arg == "--per-frame") {
+      cfg.per_frame = true;
+    } else if (arg == "--max-jacobian-age" && i + 1 < argc) {
+      cfg.max_jacobian_age = std::atoi(argv[++i]);
+      if (cfg.max_jacobian_age < 1 || cfg.max_jacobian_age > 1000) {
+        std::fprintf(stderr, "error: --max-jacobian-age needs an integer in [1, 1000]\n");
+        return 2;
+      }
+    } else if (arg == "--no-secant") {
+      cfg.secant = false;
     } else if (arg == "--no-predict") {
       cfg.predict = false;
     } else if (arg == "--bundle" && has_value) {

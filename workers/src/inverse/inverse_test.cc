@@ -685,9 +685,10 @@ TEST_F(InverseTest, ResumesFromAnyCommittedState) {
 TEST_F(InverseTest, ApproximateJacobianPoliciesReachTheSameFit) {
   const Truth truth = MakeTruth(5);
   const std::vector<MarkerFrame> frames = AddNoise(Simulate(coarse_, truth), 0.5e-3, 0.0, 4);
-  auto run = [&](JacobianPolicy policy, int* sensitivity_solves) {
+  auto run = [&](JacobianPolicy policy, int* sensitivity_solves, bool secant = true) {
     InverseOptions options;
     options.jacobian_policy = policy;
+    options.secant_updates = secant;
     ShardSolver solver(coarse_, options);
     std::vector<FrameResult> out;
     *sensitivity_solves = 0;
@@ -703,6 +704,8 @@ TEST_F(InverseTest, ApproximateJacobianPoliciesReachTheSameFit) {
   const auto exact = run(JacobianPolicy::kExact, &exact_solves);
   const auto once = run(JacobianPolicy::kOncePerFrame, &once_solves);
   const auto reuse = run(JacobianPolicy::kReuseAcrossFrames, &reuse_solves);
+  int plain_solves = 0;
+  const auto plain = run(JacobianPolicy::kReuseAcrossFrames, &plain_solves, /*secant=*/false);
   // LM stops at a relative cost change of 1e-3 (function_tolerance); along
   // the flattest direction that leaves differences of about one posterior
   // std of the activations (0.011–0.014 here, see RecoveryTest), not more.
@@ -711,11 +714,48 @@ TEST_F(InverseTest, ApproximateJacobianPoliciesReachTheSameFit) {
     EXPECT_LT((reuse[f].activations - exact[f].activations).cwiseAbs().maxCoeff(), 0.03) << f;
     EXPECT_LT(once[f].marker_rms_mm, 1.01 * exact[f].marker_rms_mm) << f;
     EXPECT_LT(reuse[f].marker_rms_mm, 1.01 * exact[f].marker_rms_mm) << f;
+    EXPECT_LT((plain[f].activations - exact[f].activations).cwiseAbs().maxCoeff(), 0.03) << f;
+    EXPECT_LT(plain[f].marker_rms_mm, 1.01 * exact[f].marker_rms_mm) << f;
   }
   EXPECT_LE(once_solves, static_cast<int>(frames.size()));
   EXPECT_LT(reuse_solves, once_solves + 1);
   std::printf("  sensitivity solves over %zu frames: exact %d, once per frame %d, reused %d\n",
               frames.size(), exact_solves, once_solves, reuse_solves);
+}
+
+TEST(BroydenUpdate, ReproducesTheSolvedStepAndKeepsMOrthogonalDirections) {
+  std::mt19937 rng(3);
+  std::normal_distribution<double> normal;
+  auto random = [&](int rows, int cols) {
+    Eigen::MatrixXd m(rows, cols);
+    for (Eigen::Index i = 0; i < m.size(); ++i) m.data()[i] = normal(rng);
+    return m;
+  };
+  const Eigen::MatrixXd before = random(30, 5);
+  const Eigen::VectorXd dq = random(5, 1), error = 1e-2 * random(30, 1);
+  Eigen::VectorXd metric(5);
+  metric << 1.0, 1.0, 100.0, 1e4, 1e4;  // The inverse's kind: activations and jaw.
+  Eigen::MatrixXd after = before;
+  ASSERT_TRUE(BroydenUpdate(dq, error, metric, &after));
+  // The step itself is reproduced...
+  EXPECT_LT((after * dq - (before * dq + error)).norm(), 1e-12 * (before * dq).norm());
+  // ... and no direction M-orthogonal to it moves.
+  for (int k = 0; k < 4; ++k) {
+    Eigen::VectorXd v = random(5, 1);
+    const Eigen::VectorXd mdq = metric.cwiseProduct(dq);
+    v -= (v.dot(mdq) / dq.dot(mdq)) * dq;
+    ASSERT_LT(std::abs(v.dot(mdq)), 1e-12 * v.norm() * mdq.norm());
+    EXPECT_LT((after * v - before * v).norm(), 1e-12 * (before * v).norm()) << k;
+  }
+  // A zero step or a non-finite error changes nothing.
+  Eigen::MatrixXd same = before;
+  EXPECT_FALSE(BroydenUpdate(Eigen::VectorXd::Zero(5), error, metric, &same));
+  Eigen::VectorXd bad = error;
+  bad(4) = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(BroydenUpdate(dq, bad, metric, &same));
+  EXPECT_EQ(same, before);
+  EXPECT_THROW(BroydenUpdate(dq, random(29, 1), metric, &same), std::invalid_argument);
+  EXPECT_THROW(BroydenUpdate(random(4, 1), error, metric, &same), std::invalid_argument);
 }
 
 TEST_F(InverseTest, BadInputThrows) {

@@ -25,15 +25,17 @@ double Since(Clock::time_point t0) {
 solve::NewtonOptions InverseOptions::DefaultNewton() {
   solve::NewtonOptions o;
   // Equilibria only need to be as exact as the markers they are read at
-  // (their noise is ~0.5 mm): ‖f_F‖₂ ≤ 3e-2 N (over all free dofs) leaves
-  // ≪ 0.01 mm of marker error (final residuals of 1e-2–3e-2 N gave the same
-  // marker RMS on the generated face as 1e-7 N). The earlier 1e-7 N cost
-  // 1–2 more Newton iterations per trial point plus 1–2 per frame to
-  // re-tighten the start point; with 3e-2 N a warm frame's start point costs one force
+  // (their noise is ~0.5 mm): ‖f_F‖₂ ≤ 0.1 N (over all free dofs) leaves the
+  // marker RMS where 1e-7 N puts it (generated face, 29.8k tets, 120 frames
+  // of physeme-bench-invert: 1.123 mm at 0.1 N and at 3e-2 N; 1e-2–3e-2 N
+  // matched 1e-7 N before). The earlier 1e-7 N cost 1–2 more Newton
+  // iterations per trial point plus 1–2 per frame to re-tighten the start
+  // point; 3e-2 N cost ~1 more iteration per trial point than 0.1 N (4.25
+  // against 5.29 Newton iterations per warm frame). A warm frame's start point costs one force
   // evaluation. The relative 1e-4 keeps cold starts (~10³ N start residuals)
   // as tight as before. A resumed shard then repeats a continuous one to
   // ~1e-4 in the activations instead of 1e-6 (see ResumesFromAnyCommittedState).
-  o.absolute_tolerance = 3e-2;
+  o.absolute_tolerance = 0.1;
   o.relative_tolerance = 1e-4;
   o.linear_solver = solve::LinearSolverType::kPcgWithPreviousFactor;
   // The inverse never reads Sensitivities::indefinite_tets: skip its
@@ -98,6 +100,9 @@ struct ShardSolver::Impl {
   // dx/dq (#nodes·3 × (#muscles + 3)) kept for kOncePerFrame/kReuseAcrossFrames;
   // empty = compute at the next Jacobian evaluation.
   Eigen::MatrixXd dx_dq;
+  // dx_dq corrected along the steps solved since (secant_updates): what
+  // trial equilibria are predicted with. LM's model keeps dx_dq itself.
+  Eigen::MatrixXd dx_dq_predict;
   int dx_dq_age = 0;  // Frames since it was computed.
   bool refresh = true;
   // LM trust-region radius to start the next round or frame with (0 = the
@@ -114,9 +119,11 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
   // `dx_dq` caches the sensitivities between Jacobian evaluations (and
   // frames); kExact ignores it.
   FrameEvaluation(const FaceModel& model, Equilibrium* solver, JacobianPolicy policy,
-                  bool predict, Eigen::MatrixXd* dx_dq, double* a, double* theta,
+                  bool predict, Eigen::MatrixXd* dx_dq, Eigen::MatrixXd* dx_dq_predict,
+                  double* a, double* theta,
                   const mesh::NodeMatrix& x_start)
-      : model_(model), solver_(solver), policy_(policy), predict_(predict), dx_dq_(dx_dq), a_(a),
+      : model_(model), solver_(solver), policy_(policy), predict_(predict), dx_dq_(dx_dq),
+        dx_dq_predict_(dx_dq_predict), a_(a),
         theta_(theta), x_center_(x_start) {
     n_ = model.num_muscles();
     center_a_ = Eigen::Map<const Eigen::VectorXd>(a, n_);
@@ -176,19 +183,24 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
       return;
     }
     x_ = x_center_;
-    if (predict_ && dx_dq_->rows() == x_.size()) {
+    Eigen::VectorXd dq(n_ + 3);
+    dq << point_a_ - center_a_, point_theta_ - center_theta_;
+    const bool predicted =
+        predict_ && dx_dq_->rows() == x_.size() && dq.cwiseAbs().maxCoeff() > 0.0;
+    if (predicted) {
       // First-order prediction x_c + (dx/dq) Δq: Newton starts at a residual
       // of second order in Δq instead of first.
-      Eigen::VectorXd dq(n_ + 3);
-      dq << point_a_ - center_a_, point_theta_ - center_theta_;
-      if (dq.cwiseAbs().maxCoeff() > 0.0) {
-        const Eigen::VectorXd dx = *dx_dq_ * dq;
-        x_ += Eigen::Map<const mesh::NodeMatrix>(dx.data(), x_.rows(), 3);
-      }
+      if (dx_dq_predict_->rows() != dx_dq_->rows()) *dx_dq_predict_ = *dx_dq_;
+      const Eigen::VectorXd dx = *dx_dq_predict_ * dq;
+      x_ += Eigen::Map<const mesh::NodeMatrix>(dx.data(), x_.rows(), 3);
+      x_predicted_ = x_;
     }
     const auto t0 = Clock::now();
     const solve::NewtonSummary s = solver_->Solve(point_a_, point_theta_, &x_);
     equilibrium_seconds += Since(t0);
+    if (predicted && secant_metric_.size() == n_ + 3 &&
+        s.status == solve::NewtonStatus::kConverged)
+      SecantUpdate(dq);
 
     ++equilibrium_solves;
     newton_iterations += s.iterations;
@@ -218,6 +230,7 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
       dx_dq_->resize(s.dx_da.rows(), n_ + 3);
       dx_dq_->leftCols(n_) = s.dx_da;
       dx_dq_->rightCols<3>() = s.dx_dtheta;
+      *dx_dq_predict_ = *dx_dq_;
     }
     jacobian_ = model_.markers().ChainRule(x_, *dx_dq_);
     jacobian_ready_ = true;
@@ -230,11 +243,34 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
     have_center_ = true;
   }
 
+  // Broyden's (good) update of the cached dx/dq along this step:
+  // dx/dq += (x* − x_pred) (M Δq)ᵀ / (Δqᵀ M Δq), after which the prediction
+  // from the centre is exact at this point and unchanged for steps
+  // M-orthogonal to it. Consecutive frames of speech move q in similar
+  // directions, so the next frame's prediction (and the LM model, which
+  // chains ∂m/∂x with dx/dq) inherits the correction for both the age of the
+  // sensitivities and the curvature of x*(q).
+  void SecantUpdate(const Eigen::VectorXd& dq) {
+    const Eigen::Map<const Eigen::VectorXd> solved(x_.data(), x_.size());
+    const Eigen::Map<const Eigen::VectorXd> predicted(x_predicted_.data(), x_predicted_.size());
+    if (BroydenUpdate(dq, solved - predicted, secant_metric_, dx_dq_predict_)) ++secant_updates;
+  }
+
+ public:
+  // Enables SecantUpdate after every converged predicted solve, with the
+  // diagonal metric M on q (#muscles + 3 entries); empty = off.
+  void set_secant_metric(Eigen::VectorXd metric) { secant_metric_ = std::move(metric); }
+  int secant_updates = 0;
+
+ private:
+  Eigen::VectorXd secant_metric_;
+  mesh::NodeMatrix x_predicted_;
   const FaceModel& model_;
   Equilibrium* solver_;
   JacobianPolicy policy_;
   bool predict_;
   Eigen::MatrixXd* dx_dq_;
+  Eigen::MatrixXd* dx_dq_predict_;
   const double* a_;
   const double* theta_;
   int n_ = 0;
@@ -456,6 +492,18 @@ class ActiveSetMonitor final : public ceres::IterationCallback {
 
 // ---------------------------------------------------------------------------
 
+bool BroydenUpdate(const Eigen::VectorXd& dq, const Eigen::VectorXd& error,
+                   const Eigen::VectorXd& metric, Eigen::MatrixXd* dx_dq) {
+  if (dx_dq == nullptr || dq.size() != dx_dq->cols() || metric.size() != dq.size() ||
+      error.size() != dx_dq->rows())
+    throw std::invalid_argument("BroydenUpdate: sizes do not match dx/dq");
+  const Eigen::VectorXd mdq = metric.cwiseProduct(dq);
+  const double denominator = dq.dot(mdq);
+  if (!(denominator > 0.0) || !error.allFinite()) return false;
+  dx_dq->noalias() += error * (mdq.transpose() / denominator);
+  return true;
+}
+
 ShardSolver::ShardSolver(const FaceModel& model, InverseOptions options,
                          std::unique_ptr<Equilibrium> equilibrium)
     : model_(model), options_(std::move(options)) {
@@ -617,12 +665,22 @@ FrameResult ShardSolver::SolveFrameOnce(const MarkerFrame& observed, JacobianPol
   }
   if (impl_->refresh) {
     impl_->dx_dq.resize(0, 0);
+    impl_->dx_dq_predict.resize(0, 0);
     impl_->dx_dq_age = 0;
     impl_->refresh = false;
   }
   FrameEvaluation evaluation(model_, impl_->solver.get(), policy,
-                             options_.predict_equilibrium, &impl_->dx_dq, a.data(), theta.data(),
+                             options_.predict_equilibrium, &impl_->dx_dq, &impl_->dx_dq_predict,
+                             a.data(), theta.data(),
                              state_.x);
+  if (policy != JacobianPolicy::kExact && options_.secant_updates) {
+    // M: a unit activation ~ 10 mm of marker motion, an opening of 1 rad ~
+    // jaw_lever_mm, a slide of 1 m ~ 1000 mm; squared, relative to the activations'.
+    Eigen::VectorXd metric(n + 3);
+    const double open = options_.jaw_lever_mm / 10.0, slide = 1000.0 / 10.0;
+    metric << Eigen::VectorXd::Ones(n), open * open, slide * slide, slide * slide;
+    evaluation.set_secant_metric(std::move(metric));
+  }
   Eigen::VectorXd lower(n + 3), upper(n + 3);
   lower << Eigen::VectorXd::Zero(n), limits.lower;
   upper << Eigen::VectorXd::Ones(n), limits.upper;

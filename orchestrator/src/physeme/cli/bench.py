@@ -115,8 +115,9 @@ def invert_command(
         typer.Option(
             "--variant",
             help="Option sets to measure, in one run (repeatable): 'default' (the inverse's "
-            "defaults) and/or 'previous' (the earlier equilibrium tolerance 1e-7 N and LM "
-            "model-decrease tolerance 5e-3), for a before/after on the same machine state.",
+            "defaults) and/or 'previous' (the defaults before secant-corrected predictions: "
+            "equilibria to 3e-2 N, LM model-decrease tolerance 2e-2), for a before/after on "
+            "the same machine state.",
         ),
     ] = None,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (

@@ -141,7 +141,10 @@ struct InverseOptions {
   // cost is noise-level at the solution: 2e-2 of it bounds the change of the
   // marker RMS by ~1 % (measured on the generated face, 12 frames: +0.2 %
   // against 5e-3, the earlier default, at 1.4 instead of 1.9 LM steps per
-  // warm frame).
+  // warm frame). 5e-2 would save another ~25 % of a warm frame (29.8k tets,
+  // 120 frames: 1.54 instead of 2.17 LM steps, marker RMS +0.45 %), but
+  // single frames then end up to 4 % above the cost LM reaches (see
+  // CoordinatesHeldOnTheirBoundsDoNotSlowLm).
   // 0 = only Ceres' tests.
   double model_decrease_tolerance = 2e-2;
   double gradient_tolerance = 1e-10;
@@ -166,10 +169,21 @@ struct InverseOptions {
   // x_c + (dx/dq)(q − q_c) from the last accepted iterate c (the sensitivities
   // are at hand), instead of at x_c.
   bool predict_equilibrium = true;
+  // Under kOncePerFrame and kReuseAcrossFrames (with predict_equilibrium):
+  // after every converged trial equilibrium, a copy of the cached dx/dq that
+  // only predicts trial equilibria is corrected along the step by Broyden's
+  // update (BroydenUpdate below), so later predictions — in this frame and
+  // the next ones, which move q in similar directions — account for how
+  // x*(q) bent since dx/dq was computed. LM's model keeps the computed
+  // dx/dq: across the large steps of a cold start a secant is no derivative
+  // (correcting the model too moved fits by up to 0.045 in an activation).
+  // On the generated face (29.8k tets, 120 frames, physeme-bench-invert)
+  // trial equilibria then start closer: see the project notes for numbers.
+  bool secant_updates = true;
   // kReuseAcrossFrames only (see there).
   int max_jacobian_age_frames = 4;
   int refresh_after_lm_iterations = 2;  // LM steps (FrameResult::lm_iterations).
-  // Newton for the equilibria. The default solves them to ‖f_F‖ ≤ 3e-2 N or
+  // Newton for the equilibria. The default solves them to ‖f_F‖ ≤ 0.1 N or
   // 1e-4 of the start residual (marker accuracy, see DefaultNewton), uses
   // PCG preconditioned by the cached factorization (the sensitivity one at
   // the current iterate), and
@@ -235,6 +249,16 @@ struct MarkerResponse {
   bool approximate = false;
   solve::NewtonSummary newton;
 };
+
+// Broyden's ("good") rank-one correction of sensitivities along a step:
+// dx/dq += error (M dq)ᵀ / (dqᵀ M dq), M = diag(metric), where `error` is
+// x*(q_c + dq) − (x_c + (dx/dq) dq), the solved equilibrium minus its
+// first-order prediction. Afterwards (dx/dq) dq reproduces the solved change
+// exactly, and (dx/dq) v is unchanged for every v with vᵀ M dq = 0. Returns
+// false (and leaves dx/dq) when dqᵀ M dq is not positive or `error` is not
+// finite; throws std::invalid_argument on mismatched sizes.
+bool BroydenUpdate(const Eigen::VectorXd& dq, const Eigen::VectorXd& error,
+                   const Eigen::VectorXd& metric, Eigen::MatrixXd* dx_dq);
 
 class ShardSolver {
  public:
