@@ -2,7 +2,7 @@
 //
 //   physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] [--muscles M]
 //                        [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C]
-//                        [--no-predict] [--no-secant] [--max-jacobian-age A] [--variant default|previous]...
+//                        [--no-predict] [--no-secant] [--max-jacobian-age A] [--lm-radius R] [--variant default|previous]...
 //                        [--newton-abs-tol N] [--newton-rel-tol R] [--step-tol-mm S]
 //                        [--pcg-rel-tol R] [--chord C] [--model-decrease-tol T]
 //                        [--profile] [--per-frame] [--output table|json]
@@ -16,8 +16,9 @@
 // σ = S mm Gaussian noise is added per axis, and the sequence is inverted
 // warm-started frame to frame, once per option set (--variant, repeatable:
 // "default" = InverseOptions' defaults, "previous" = the defaults before the
-// secant predictions: no secant_updates, equilibria to 3e-2 N,
-// model_decrease_tolerance 2e-2; default: only "default") and Jacobian policy (inverse::JacobianPolicy: exact, once per
+// secant predictions: no secant_updates, equilibria to 3e-2 N, no cap on the
+// LM radius a frame starts with, model_decrease_tolerance 2e-2; default: only
+// "default") and Jacobian policy (inverse::JacobianPolicy: exact, once per
 // frame, reused across frames), in this process, so rows compare on the same
 // machine state. The --newton-*/--step-tol-mm/--pcg-rel-tol/--chord/
 // --model-decrease-tol flags override the "default" set (to explore). Reported per row:
@@ -44,6 +45,7 @@
 #include <ctime>
 #include <exception>
 #include <functional>
+#include <limits>
 #include <random>
 #include <string>
 #include <vector>
@@ -80,13 +82,15 @@ struct Config {
   bool predict = true;
   bool secant = true;  // InverseOptions::secant_updates
   int max_jacobian_age = -1;  // < 0: the default's.
+  double lm_radius = -1;      // InverseOptions::frame_trust_region_radius; < 0: the default's.
   bool json = false;
   bool profile = false;
   // Print every frame's counts and seconds (stderr), not every 10th frame's summary.
   bool per_frame = false;
   // Option sets to measure, each once per policy: "default" (InverseOptions
   // as they are) and/or "previous" (the defaults before secant predictions:
-  // secant_updates off, ‖f‖ ≤ 3e-2 N, model_decrease_tolerance 2e-2).
+  // secant_updates off, ‖f‖ ≤ 3e-2 N, frame start radius uncapped,
+  // model_decrease_tolerance 2e-2).
   std::vector<std::string> variants;
   double newton_relative_tolerance = -1;  // < 0: the default's.
   double newton_absolute_tolerance = -1;  // < 0: the default's.
@@ -274,8 +278,10 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     options.predict_equilibrium = cfg.predict;
     options.secant_updates = cfg.secant;
     if (cfg.max_jacobian_age >= 0) options.max_jacobian_age_frames = cfg.max_jacobian_age;
+    if (cfg.lm_radius > 0) options.frame_trust_region_radius = cfg.lm_radius;
     if (variant == "previous") {
       options.secant_updates = false;
+      options.frame_trust_region_radius = std::numeric_limits<double>::infinity();
       options.newton.absolute_tolerance = 3e-2;
       options.model_decrease_tolerance = 2e-2;
     } else {
@@ -504,7 +510,7 @@ int Usage() {
   std::fprintf(stderr,
                "usage: physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] "
                "[--muscles M] [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C] "
-               "[--no-predict] [--no-secant] [--max-jacobian-age A] [--variant default|previous]... [--newton-abs-tol N] "
+               "[--no-predict] [--no-secant] [--max-jacobian-age A] [--lm-radius R] [--variant default|previous]... [--newton-abs-tol N] "
                "[--newton-rel-tol R] [--step-tol-mm S] [--pcg-rel-tol R] [--chord C] "
                "[--model-decrease-tol T] [--profile] [--per-frame] [--output table|json]\n");
   return 2;
@@ -583,6 +589,12 @@ int main(int argc, char** argv) {
       cfg.profile = true;
     } else if (arg == "--per-frame") {
       cfg.per_frame = true;
+    } else if (arg == "--lm-radius" && i + 1 < argc) {
+      cfg.lm_radius = std::atof(argv[++i]);
+      if (!(cfg.lm_radius > 0.0)) {
+        std::fprintf(stderr, "error: --lm-radius needs a positive number\n");
+        return 2;
+      }
     } else if (arg == "--max-jacobian-age" && i + 1 < argc) {
       cfg.max_jacobian_age = std::atoi(argv[++i]);
       if (cfg.max_jacobian_age < 1 || cfg.max_jacobian_age > 1000) {

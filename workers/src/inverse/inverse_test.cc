@@ -771,6 +771,11 @@ TEST_F(InverseTest, BadInputThrows) {
   InverseOptions age;
   age.max_jacobian_age_frames = 0;
   EXPECT_THROW(ShardSolver(coarse_, age), std::invalid_argument);
+  InverseOptions radius;
+  radius.frame_trust_region_radius = 0.0;
+  EXPECT_THROW(ShardSolver(coarse_, radius), std::invalid_argument);
+  radius.frame_trust_region_radius = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_THROW(ShardSolver(coarse_, radius), std::invalid_argument);
   InverseOptions weights;
   weights.marker_weights = {1.0, 2.0};
   EXPECT_THROW(ShardSolver(coarse_, weights), std::invalid_argument);

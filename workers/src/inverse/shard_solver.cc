@@ -72,6 +72,7 @@ bool InverseOptions::IsValid(std::string* why) const {
     return fail("LM tolerances must be finite and ≥ 0");
   if (!(std::isfinite(initial_trust_region_radius) && initial_trust_region_radius > 0.0))
     return fail("initial_trust_region_radius must be > 0");
+  if (!(frame_trust_region_radius > 0.0)) return fail("frame_trust_region_radius must be > 0");
   std::string sub;
   if (!newton.IsValid(&sub)) return fail("newton: " + sub);
   if (!head_pose.IsValid(&sub)) return fail("head_pose: " + sub);
@@ -751,6 +752,10 @@ FrameResult ShardSolver::SolveFrameOnce(const MarkerFrame& observed, JacobianPol
     so.callbacks = {&monitor};
     so.max_num_iterations = remaining;
     so.initial_trust_region_radius = StartRadius(impl_->radius, options_.initial_trust_region_radius);
+    // A frame's first round starts damped (see frame_trust_region_radius).
+    if (rounds == 1)
+      so.initial_trust_region_radius =
+          std::min(so.initial_trust_region_radius, options_.frame_trust_region_radius);
     ceres::Solve(so, &problem, &summary);
     // Trust-region steps tried (iteration 0, the start point, is no step).
     for (const ceres::IterationSummary& it : summary.iterations) result.lm_iterations += it.iteration > 0;
