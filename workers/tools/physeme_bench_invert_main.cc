@@ -2,7 +2,7 @@
 //
 //   physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] [--muscles M]
 //                        [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C]
-//                        [--no-predict] [--no-secant] [--max-jacobian-age A] [--lm-radius R] [--variant default|previous]...
+//                        [--no-predict] [--no-secant] [--max-jacobian-age A] [--frame-radius R] [--variant default|previous]...
 //                        [--newton-abs-tol N] [--newton-rel-tol R] [--step-tol-mm S]
 //                        [--pcg-rel-tol R] [--chord C] [--model-decrease-tol T]
 //                        [--profile] [--per-frame] [--output table|json]
@@ -510,7 +510,7 @@ int Usage() {
   std::fprintf(stderr,
                "usage: physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] "
                "[--muscles M] [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C] "
-               "[--no-predict] [--no-secant] [--max-jacobian-age A] [--lm-radius R] [--variant default|previous]... [--newton-abs-tol N] "
+               "[--no-predict] [--no-secant] [--max-jacobian-age A] [--frame-radius R] [--variant default|previous]... [--newton-abs-tol N] "
                "[--newton-rel-tol R] [--step-tol-mm S] [--pcg-rel-tol R] [--chord C] "
                "[--model-decrease-tol T] [--profile] [--per-frame] [--output table|json]\n");
   return 2;
@@ -589,10 +589,10 @@ int main(int argc, char** argv) {
       cfg.profile = true;
     } else if (arg == "--per-frame") {
       cfg.per_frame = true;
-    } else if (arg == "--lm-radius" && i + 1 < argc) {
+    } else if (arg == "--frame-radius" && i + 1 < argc) {
       cfg.lm_radius = std::atof(argv[++i]);
       if (!(cfg.lm_radius > 0.0)) {
-        std::fprintf(stderr, "error: --lm-radius needs a positive number\n");
+        std::fprintf(stderr, "error: --frame-radius needs a positive number\n");
         return 2;
       }
     } else if (arg == "--max-jacobian-age" && i + 1 < argc) {

@@ -31,8 +31,9 @@ solve::NewtonOptions InverseOptions::DefaultNewton() {
   // matched 1e-7 N before). The earlier 1e-7 N cost 1–2 more Newton
   // iterations per trial point plus 1–2 per frame to re-tighten the start
   // point; 3e-2 N cost ~1 more iteration per trial point than 0.1 N (4.25
-  // against 5.29 Newton iterations per warm frame). A warm frame's start point costs one force
-  // evaluation. The relative 1e-4 keeps cold starts (~10³ N start residuals)
+  // against 5.29 Newton iterations per warm frame, measured with an earlier
+  // form of the secant predictions). A warm frame's start point costs one
+  // force evaluation. The relative 1e-4 keeps cold starts (~10³ N start residuals)
   // as tight as before. A resumed shard then repeats a continuous one to
   // ~1e-4 in the activations instead of 1e-6 (see ResumesFromAnyCommittedState).
   o.absolute_tolerance = 0.1;
@@ -102,7 +103,8 @@ struct ShardSolver::Impl {
   // empty = compute at the next Jacobian evaluation.
   Eigen::MatrixXd dx_dq;
   // dx_dq corrected along the steps solved since (secant_updates): what
-  // trial equilibria are predicted with. LM's model keeps dx_dq itself.
+  // trial equilibria are predicted with; empty = predict with dx_dq (no
+  // secant since it was computed). LM's model keeps dx_dq itself.
   Eigen::MatrixXd dx_dq_predict;
   int dx_dq_age = 0;  // Frames since it was computed.
   bool refresh = true;
@@ -191,8 +193,8 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
     if (predicted) {
       // First-order prediction x_c + (dx/dq) Δq: Newton starts at a residual
       // of second order in Δq instead of first.
-      if (dx_dq_predict_->rows() != dx_dq_->rows()) *dx_dq_predict_ = *dx_dq_;
-      const Eigen::VectorXd dx = *dx_dq_predict_ * dq;
+      const Eigen::VectorXd dx =
+          (dx_dq_predict_->size() ? *dx_dq_predict_ : *dx_dq_) * dq;
       x_ += Eigen::Map<const mesh::NodeMatrix>(dx.data(), x_.rows(), 3);
       x_predicted_ = x_;
     }
@@ -231,7 +233,7 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
       dx_dq_->resize(s.dx_da.rows(), n_ + 3);
       dx_dq_->leftCols(n_) = s.dx_da;
       dx_dq_->rightCols<3>() = s.dx_dtheta;
-      *dx_dq_predict_ = *dx_dq_;
+      dx_dq_predict_->resize(0, 0);  // Predict with the new dx/dq until the next secant.
     }
     jacobian_ = model_.markers().ChainRule(x_, *dx_dq_);
     jacobian_ready_ = true;
@@ -244,24 +246,23 @@ class FrameEvaluation final : public ceres::EvaluationCallback {
     have_center_ = true;
   }
 
-  // Broyden's (good) update of the cached dx/dq along this step:
-  // dx/dq += (x* − x_pred) (M Δq)ᵀ / (Δqᵀ M Δq), after which the prediction
-  // from the centre is exact at this point and unchanged for steps
-  // M-orthogonal to it. Consecutive frames of speech move q in similar
-  // directions, so the next frame's prediction (and the LM model, which
-  // chains ∂m/∂x with dx/dq) inherits the correction for both the age of the
-  // sensitivities and the curvature of x*(q).
+  // Broyden's update (BroydenUpdate) of the prediction copy of dx/dq along
+  // this step, made on first use from dx/dq: the prediction from the centre
+  // becomes exact at this point and stays for steps M-orthogonal to it.
+  // Consecutive frames of speech move q in similar directions, so the next
+  // predictions inherit the correction for both the age of the
+  // sensitivities and the curvature of x*(q). LM's model keeps dx/dq.
   void SecantUpdate(const Eigen::VectorXd& dq) {
+    if (dx_dq_predict_->size() == 0) *dx_dq_predict_ = *dx_dq_;
     const Eigen::Map<const Eigen::VectorXd> solved(x_.data(), x_.size());
     const Eigen::Map<const Eigen::VectorXd> predicted(x_predicted_.data(), x_predicted_.size());
-    if (BroydenUpdate(dq, solved - predicted, secant_metric_, dx_dq_predict_)) ++secant_updates;
+    BroydenUpdate(dq, solved - predicted, secant_metric_, dx_dq_predict_);
   }
 
  public:
   // Enables SecantUpdate after every converged predicted solve, with the
   // diagonal metric M on q (#muscles + 3 entries); empty = off.
   void set_secant_metric(Eigen::VectorXd metric) { secant_metric_ = std::move(metric); }
-  int secant_updates = 0;
 
  private:
   Eigen::VectorXd secant_metric_;

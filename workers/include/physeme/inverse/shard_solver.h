@@ -196,7 +196,8 @@ struct InverseOptions {
   // (correcting the model too moved fits by up to 0.045 in an activation).
   // On the generated face (29.8k tets, 120 frames, physeme-bench-invert)
   // trial equilibria then start closer (|f| 0.7–3.6 N after the prediction
-  // instead of 2–5 N, traced on 40 frames); together with DefaultNewton's
+  // instead of 2–5 N, traced on 40 frames with an earlier form that also
+  // corrected LM's model); together with DefaultNewton's
   // 0.1 N, a warm frame took 4.3 instead of 7.0 Newton iterations at the
   // same marker RMS (1.124 mm).
   bool secant_updates = true;
