@@ -151,6 +151,8 @@ def test_concurrent_submits_with_one_key_make_one_job(
         ({"options": {"max_lm_iterations": 10**9}}, "invalid_request"),
         ({"options": {"burn_in_frames": "many"}}, "invalid_request"),
         ({"options": {"jacobian": "sometimes"}}, "invalid_request"),
+        ({"options": {"equilibrium_tolerance_n": 0}}, "invalid_request"),
+        ({"options": {"equilibrium_tolerance_n": 100}}, "invalid_request"),
         ({"model_hash": "f" * 64}, "invalid_request"),  # both model_id and model_hash
         ({"kind": "forward"}, "invalid_request"),  # forward needs signal_path
         ({"kind": "sideways"}, "invalid_request"),

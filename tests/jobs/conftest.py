@@ -256,15 +256,34 @@ def tiny_capture(
     return Capture(path=path, sha256=sha, frames=TAKE_FRAMES)
 
 
-#: Job options of every test job: two shards with a short burn-in, exact Jacobians.
-#: Exact keeps the tiny job slow enough (about a second) for the cancel and kill tests
-#: to land mid-run; with the default reuse policy it finished before the cancel in CI.
+#: Job options of every test job: two shards with a short burn-in, exact Jacobians and
+#: tight equilibria. Exact keeps the tiny job slow enough (about a second) for the cancel
+#: and kill tests to land mid-run; with the default reuse policy it finished before the
+#: cancel in CI. Tight equilibria make a resumed shard repeat a clean run to ~3e-5 in the
+#: activations, so the resume tests can tell a wrong warm start from solver tolerance:
+#: at the default 0.1 N this soft model's resumed frames differed by up to 4e-3 in the
+#: activations and 1.3e-3 rad in the jaw (CI), the size of the truth tolerances.
 JOB_OPTIONS = {
     "shard_count": 2,
     "burn_in_frames": 3,
     "max_lm_iterations": 50,
     "jacobian": "exact",
+    "equilibrium_tolerance_n": 1e-3,
 }
+
+
+def assert_same_as_reference(
+    res: dict[str, np.ndarray], reference: dict[str, np.ndarray]
+) -> None:
+    """Equal to a clean run within what the tight equilibria of the test jobs leave open.
+
+    Resumed after every other committed frame of both shards, the worst differences were
+    3.3e-5 in the activations and 4.5e-6 rad in the jaw (``JOB_OPTIONS``: 1e-3 N); warm
+    started from the frame before the committed one instead, typically 2-3e-4 and 4-9e-5.
+    """
+    assert np.array_equal(res["frame"], reference["frame"])
+    assert np.abs(res["activations"] - reference["activations"]).max() < 1.5e-4
+    assert np.abs(res["jaw"] - reference["jaw"]).max() < 2.5e-5
 
 
 def register_tiny(

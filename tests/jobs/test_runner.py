@@ -51,6 +51,7 @@ TAKE_FRAMES: int = _helpers.TAKE_FRAMES
 Capture = _helpers.Capture
 TinyModel = _helpers.TinyModel
 submit_job = _helpers.submit_job
+assert_same_as_reference = _helpers.assert_same_as_reference
 truth_sequence = _helpers.truth_sequence
 
 #: Results of one clean run on SQLite, computed once and shared (job id → arrays).
@@ -107,15 +108,6 @@ def assert_complete_and_right(res: dict[str, np.ndarray]) -> None:
     truth_a, truth_jaw = truth_sequence(TAKE_FRAMES)
     assert np.abs(res["activations"] - truth_a).max() < 0.02
     assert np.abs(res["jaw"][:, 0] - truth_jaw[:, 0]).max() < 0.005
-
-
-def assert_same_as_reference(
-    res: dict[str, np.ndarray], reference: dict[str, np.ndarray]
-) -> None:
-    """Equal to a clean run within the solver's tolerance."""
-    assert np.array_equal(res["frame"], reference["frame"])
-    assert np.abs(res["activations"] - reference["activations"]).max() < 5e-3
-    assert np.abs(res["jaw"] - reference["jaw"]).max() < 1e-3
 
 
 class Background:

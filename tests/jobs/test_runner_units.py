@@ -228,6 +228,12 @@ def test_task_request_carries_markers_settings_and_warm_start() -> None:
         "small_activation_weight": 0.01,
         "newton": {"max_iterations": 12},
     }
+    assert inverse_settings({"equilibrium_tolerance_n": 1e-3, "max_newton_iterations": 9}) == {
+        "newton": {"max_iterations": 9, "absolute_tolerance": 1e-3}
+    }
+    tight = dataclasses.replace(make_task(), settings=inverse_settings({"equilibrium_tolerance_n": 2e-3}))
+    assert tight.request().settings.newton.absolute_tolerance == 2e-3
+    assert tight.request().settings.newton.max_iterations == 0  # the worker's default
     markers = np.arange(2 * 8 * 3, dtype=float).reshape(2, 8, 3)
     task = dataclasses.replace(
         make_task(first=4, commit_start=4, end=6),

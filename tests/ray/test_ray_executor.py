@@ -46,6 +46,7 @@ _jobs = _load(
 TAKE_FRAMES: int = _jobs.TAKE_FRAMES
 submit_job = _jobs.submit_job
 truth_sequence = _jobs.truth_sequence
+assert_same_as_reference = _jobs.assert_same_as_reference
 
 FAST = RunnerSettings(poll_s=0.1, heartbeat_interval_s=1.0)
 
@@ -121,8 +122,7 @@ def test_ray_job_completes_when_a_worker_node_dies(
 
         res = _results(sessions, job_id)
         assert list(res["frame"]) == list(range(TAKE_FRAMES))  # each frame exactly once
-        assert np.abs(res["activations"] - reference["activations"]).max() < 5e-3
-        assert np.abs(res["jaw"] - reference["jaw"]).max() < 1e-3
+        assert_same_as_reference(res, reference)
         with sessions() as session:
             shards = list_shards(session, job_id)
             assert all(s.state is ShardState.COMPLETED for s in shards)

@@ -100,6 +100,17 @@ class JobOptions(BaseModel):
     max_newton_iterations: int = Field(
         default=30, ge=1, le=1000, description="Newton iterations per equilibrium solve."
     )
+    equilibrium_tolerance_n: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=10.0,
+        allow_inf_nan=False,
+        description="Force tolerance of every equilibrium solve, N over the free nodes "
+        "(absent: the worker's 0.1 N, as exact as 0.5 mm marker noise needs on the face). "
+        "Smaller costs Newton iterations and makes a shard resumed after a crash repeat an "
+        "uninterrupted run more exactly (on a small, soft model: 4e-3 in the activations "
+        "at 0.1 N, 3e-5 at 1e-3 N).",
+    )
     contact: bool = Field(
         default=False,
         description="Contact in the equilibrium (lip on lip, lips on the teeth): lips "

@@ -146,8 +146,13 @@ def inverse_settings(options: dict[str, Any]) -> dict[str, Any]:
         for option, setting in _SETTING_OF_OPTION.items()
         if options.get(option) is not None
     }
+    newton: dict[str, Any] = {}
     if options.get("max_newton_iterations") is not None:
-        settings["newton"] = {"max_iterations": int(options["max_newton_iterations"])}
+        newton["max_iterations"] = int(options["max_newton_iterations"])
+    if options.get("equilibrium_tolerance_n") is not None:
+        newton["absolute_tolerance"] = float(options["equilibrium_tolerance_n"])
+    if newton:
+        settings["newton"] = newton
     if options.get("contact"):
         settings["contact"] = INVERSE_CONTACT
     if options.get("jacobian") is not None:
