@@ -48,7 +48,7 @@ target_compile_definitions(physeme PRIVATE PHYSEME_VERSION="${PHYSEME_VERSION}")
 target_compile_options(physeme PRIVATE -Wall -Wextra)
 target_link_libraries(physeme
   PUBLIC physeme_proto Eigen3::Eigen TBB::tbb
-  PRIVATE physeme::deps)
+  PRIVATE physeme::deps ${CMAKE_DL_LIBS})
 
 foreach(module base io worker mesh material fem solve model markers inverse contact dynamics)
   add_subdirectory(src/${module})

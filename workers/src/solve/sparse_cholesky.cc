@@ -1,12 +1,38 @@
 #include "physeme/solve/sparse_cholesky.h"
 
+#include <dlfcn.h>
 #include <suitesparse/cholmod.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <cstring>
 #include <stdexcept>
 
 namespace physeme::solve {
+namespace {
+
+// CHOLMOD's supernodal kernels call BLAS, and OpenBLAS would start a thread
+// per core of its own next to the TBB threads that assemble K; every physeme
+// binary's parallelism is TBB's (the worker's --threads). The worker's
+// launcher used to set OPENBLAS_NUM_THREADS=1 for it while the benchmarks ran
+// with OpenBLAS's default, so they measured another configuration; now every
+// binary runs the same one. (On the 2-core development machine the two were
+// not told apart: three alternating 40-frame runs of physeme-bench-invert on
+// the 29.8k-tet face each, medians 0.18-0.31 s per frame either way.) An
+// OPENBLAS_NUM_THREADS in the environment wins; a BLAS other than OpenBLAS
+// is left as it is.
+void KeepBlasSingleThreaded() {
+  static const bool kDone = [] {
+    if (std::getenv("OPENBLAS_NUM_THREADS") != nullptr) return true;
+    using SetThreads = void (*)(int);
+    if (auto set = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads")))
+      set(1);
+    return true;
+  }();
+  (void)kDone;
+}
+
+}  // namespace
 
 struct SparseCholesky::Impl {
   cholmod_common common;
@@ -18,6 +44,7 @@ struct SparseCholesky::Impl {
   double factorize_seconds = 0.0;
 
   Impl() {
+    KeepBlasSingleThreaded();
     cholmod_start(&common);
     common.supernodal = CHOLMOD_SUPERNODAL;
     common.print = 0;  // Not-positive-definite is an answer here, not a warning.

@@ -1,8 +1,10 @@
 #include "physeme/solve/sparse_cholesky.h"
 
+#include <dlfcn.h>
 #include <gtest/gtest.h>
 
 #include <Eigen/Cholesky>
+#include <cstdlib>
 #include <random>
 #include <stdexcept>
 #include <vector>
@@ -90,3 +92,12 @@ TEST(SparseCholeskyTest, RejectsBadShapes) {
 
 }  // namespace
 }  // namespace physeme::solve
+
+TEST(SparseCholeskyTest, KeepsOpenBlasSingleThreaded) {
+  using GetThreads = int (*)();
+  auto get = reinterpret_cast<GetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
+  if (get == nullptr) GTEST_SKIP() << "libblas.so.3 is not OpenBLAS";
+  if (std::getenv("OPENBLAS_NUM_THREADS") != nullptr) GTEST_SKIP() << "OPENBLAS_NUM_THREADS is set";
+  physeme::solve::SparseCholesky cholesky;
+  EXPECT_EQ(get(), 1);
+}

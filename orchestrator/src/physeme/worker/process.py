@@ -266,10 +266,7 @@ class WorkerProcess:
         if self.settings.threads:
             args += ["--threads", str(self.settings.threads)]
         args += self.extra_args
-        env = os.environ.copy()
-        # OpenBLAS threads (CHOLMOD's BLAS) fight the worker's TBB threads for the same
-        # cores; the worker parallelises with TBB, so BLAS stays single-threaded.
-        env.setdefault("OPENBLAS_NUM_THREADS", "1")
+        # (The worker keeps CHOLMOD's BLAS single-threaded itself: see SparseCholesky.)
         try:
             popen = subprocess.Popen(
                 args,
@@ -277,7 +274,6 @@ class WorkerProcess:
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 bufsize=0,
-                env=env,
             )
         except OSError as err:
             raise WorkerStartError(f"cannot start {self._binary}: {err}") from err

@@ -11,7 +11,9 @@
 //
 // Factorize() returns false (and the factor is unusable) when the matrix is
 // not positive definite; it never throws for that. CHOLMOD's BLAS is whatever
-// libblas.so.3 resolves to (install OpenBLAS).
+// libblas.so.3 resolves to (install OpenBLAS); the first SparseCholesky of a
+// process sets OpenBLAS to one thread (parallelism is TBB's, see
+// sparse_cholesky.cc) unless OPENBLAS_NUM_THREADS is set.
 //
 // Not thread-safe: one instance per thread. Movable, not copyable.
 #pragma once
