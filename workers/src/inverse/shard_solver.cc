@@ -752,11 +752,10 @@ FrameResult ShardSolver::SolveFrameOnce(const MarkerFrame& observed, JacobianPol
                              options_.model_decrease_tolerance);
     so.callbacks = {&monitor};
     so.max_num_iterations = remaining;
-    so.initial_trust_region_radius = StartRadius(impl_->radius, options_.initial_trust_region_radius);
-    // A frame's first round starts damped (see frame_trust_region_radius).
-    if (rounds == 1)
-      so.initial_trust_region_radius =
-          std::min(so.initial_trust_region_radius, options_.frame_trust_region_radius);
+    // Every round of a frame starts damped (see frame_trust_region_radius).
+    so.initial_trust_region_radius =
+        std::min(StartRadius(impl_->radius, options_.initial_trust_region_radius),
+                 options_.frame_trust_region_radius);
     ceres::Solve(so, &problem, &summary);
     // Trust-region steps tried (iteration 0, the start point, is no step).
     for (const ceres::IterationSummary& it : summary.iterations) result.lm_iterations += it.iteration > 0;

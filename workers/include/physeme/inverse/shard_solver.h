@@ -50,20 +50,20 @@
 // trial point Ceres' own function-tolerance test needs. The trust-region
 // radius carries over from round to round and frame to frame (×2, at most
 // initial_trust_region_radius): starting every frame Gauss–Newton-like
-// cost 2–4 rejected trial points wherever the problem needs damping; and a
-// frame's first round starts at most at frame_trust_region_radius (10),
-// which damps the first step of a frame just enough that a stale model
+// cost 2–4 rejected trial points wherever the problem needs damping; and
+// every round of a frame starts at most at frame_trust_region_radius (10),
+// which damps the first step of a round just enough that a stale model
 // rarely overshoots.
 //
 // Cost per warm frame on the generated face (29.8k tets, 39 muscles, see
 // physeme-bench-invert; 120 speech-like frames, 0.5 mm noise) with the
-// defaults: 1.6 LM steps (72 of 119 warm frames take one), 3.2 Newton
-// iterations (each: exact K assembly ≈ 0.3 factorizations, a few PCG
-// iterations on the cached factorization ≈ 0.05 each, force evaluations ≈
-// 0.08 each), a sensitivity solve every ~3.5 frames (exact K with the
-// unit-activation forces and K_FJ, factorization, 42-column solve ≈ 2
-// factorizations): a median frame of 3.1 factorizations' worth (5.5 with
-// the defaults before secant predictions and the frame radius; 14 earlier).
+// defaults: 1.5 LM steps, 2.6 Newton iterations (each: exact K assembly ≈
+// 0.3 factorizations, a few PCG iterations on the cached factorization ≈
+// 0.05 each, force evaluations ≈ 0.08 each), a sensitivity solve every ~3.7
+// frames (exact K with the unit-activation forces and K_FJ, factorization,
+// 42-column solve ≈ 2 factorizations): a median frame of 2.2–3.0
+// factorizations' worth on the shared 2-core machine (5.5 with the defaults
+// before secant predictions and the frame radius; 14 earlier).
 // Equilibria are solved to marker accuracy (DefaultNewton), not to
 // round-off; trial equilibria start from first-order predictions whose
 // dx/dq copy is secant-corrected along the steps solved (secant_updates).
@@ -157,17 +157,19 @@ struct InverseOptions {
   // LM radius after Reset, and the cap of the radius carried from round to
   // round and frame to frame. Large = start near Gauss–Newton.
   double initial_trust_region_radius = 1e4;
-  // At most this radius starts a frame (its later active-set rounds carry
-  // their own radius as above). A warm frame's data move by one frame of
+  // At most this radius starts every round of a frame (the carried radius
+  // as above when it is smaller). A warm frame's data move by one frame of
   // speech plus noise: starting Gauss–Newton-like let the first step
   // overshoot where the model is off (a stale Jacobian, the curvature of
   // x*(q)), and Ceres then halved a 1e4 radius 4–5 times, one trial
   // equilibrium each, before the step shortened. Generated face (29.8k
-  // tets, 120 frames): 1.6 instead of 2.2 LM steps and 3.2 instead of 4.3
-  // Newton iterations per warm frame, marker RMS 1.123 mm against 1.124; the
-  // ICT fit-shape (one far shape, exact Jacobians, 18k tets) explained as
-  // much (jawOpen 0.866, mouthSmile_L 0.637 against 0.864, 0.635) in fewer
-  // steps. +inf = the carried radius alone.
+  // tets, 120 frames): capping a frame's first round gave 1.6 instead of 2.2
+  // LM steps and 3.2 instead of 4.3 Newton iterations per warm frame, marker
+  // RMS 1.123 mm against 1.124; capping its later active-set rounds too
+  // (they started from the radius the first round had grown) 1.48 and 2.57,
+  // RMS 1.123. The ICT fit-shape (one far shape, exact Jacobians, 18k tets)
+  // explained as much (jawOpen 0.866, mouthSmile_L 0.637 against 0.864,
+  // 0.635) in fewer steps. +inf = the carried radius alone.
   double frame_trust_region_radius = 10.0;
   // Hold the coordinates the KKT conditions put on their bounds constant, in
   // rounds (see the opening comment). false = Ceres' clipped steps only.
