@@ -90,14 +90,24 @@ TEST(SparseCholeskyTest, RejectsBadShapes) {
   EXPECT_THROW(chol.Solve(Eigen::VectorXd::Ones(11)), std::invalid_argument);
 }
 
-}  // namespace
-}  // namespace physeme::solve
 
+// The build installs OpenBLAS (deploy/setup.sh), so in CI neither skip may
+// happen: there the test fails instead.
 TEST(SparseCholeskyTest, KeepsOpenBlasSingleThreaded) {
   using GetThreads = int (*)();
   auto get = reinterpret_cast<GetThreads>(dlsym(RTLD_DEFAULT, "openblas_get_num_threads"));
-  if (get == nullptr) GTEST_SKIP() << "libblas.so.3 is not OpenBLAS";
-  if (std::getenv("OPENBLAS_NUM_THREADS") != nullptr) GTEST_SKIP() << "OPENBLAS_NUM_THREADS is set";
-  physeme::solve::SparseCholesky cholesky;
+  const bool in_ci = std::getenv("CI") != nullptr;
+  if (get == nullptr) {
+    if (in_ci) FAIL() << "libblas.so.3 is not OpenBLAS in CI";
+    GTEST_SKIP() << "libblas.so.3 is not OpenBLAS";
+  }
+  if (std::getenv("OPENBLAS_NUM_THREADS") != nullptr) {
+    if (in_ci) FAIL() << "OPENBLAS_NUM_THREADS is set in CI";
+    GTEST_SKIP() << "OPENBLAS_NUM_THREADS is set: the environment's choice wins";
+  }
+  SparseCholesky cholesky;
   EXPECT_EQ(get(), 1);
 }
+
+}  // namespace
+}  // namespace physeme::solve
