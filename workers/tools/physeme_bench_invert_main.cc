@@ -4,7 +4,8 @@
 //                        [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C]
 //                        [--no-predict] [--no-secant] [--max-jacobian-age A] [--frame-radius R] [--variant default|previous]...
 //                        [--newton-abs-tol N] [--newton-rel-tol R] [--step-tol-mm S]
-//                        [--pcg-rel-tol R] [--chord C] [--model-decrease-tol T]
+//                        [--pcg-rel-tol R] [--pcg-max-its N]
+//                        [--chord C] [--model-decrease-tol T]
 //                        [--profile] [--per-frame] [--output table|json]
 //
 // For each face-like shell (default 10000 tets; M muscle bands tiling its outer
@@ -20,7 +21,7 @@
 // LM radius a frame starts with, model_decrease_tolerance 2e-2; default: only
 // "default") and Jacobian policy (inverse::JacobianPolicy: exact, once per
 // frame, reused across frames), in this process, so rows compare on the same
-// machine state. The --newton-*/--step-tol-mm/--pcg-rel-tol/--chord/
+// machine state. The --newton-*/--step-tol-mm/--pcg-*/--chord/
 // --model-decrease-tol flags override the "default" set (to explore). Reported per row:
 // marker_rms_mm (RMS over frames and markers of the 3-D error), median and
 // p90 seconds per frame, factor_s (one numeric CHOLMOD factorization of K
@@ -98,6 +99,7 @@ struct Config {
   double pcg_relative_tolerance = -1;     // < 0: the default's.
   double model_decrease_tolerance = -1;   // < 0: the default's.
   double chord_contraction = -1;          // < 0: the default's.
+  int pcg_max_iterations = -1;            // < 0: the default's.
 };
 
 struct Row {
@@ -293,6 +295,7 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
       if (cfg.pcg_relative_tolerance > 0)
         options.newton.pcg_relative_tolerance = cfg.pcg_relative_tolerance;
       if (cfg.chord_contraction >= 0) options.newton.chord_contraction = cfg.chord_contraction;
+      if (cfg.pcg_max_iterations >= 0) options.newton.pcg_max_iterations = cfg.pcg_max_iterations;
       if (cfg.model_decrease_tolerance >= 0)
         options.model_decrease_tolerance = cfg.model_decrease_tolerance;
     }
@@ -511,8 +514,8 @@ int Usage() {
                "usage: physeme-bench-invert [--tets N]... [--bundle PATH] [--frames F] "
                "[--muscles M] [--noise-mm S] [--jacobian exact|once|reuse|all] [--cold-frames C] "
                "[--no-predict] [--no-secant] [--max-jacobian-age A] [--frame-radius R] [--variant default|previous]... [--newton-abs-tol N] "
-               "[--newton-rel-tol R] [--step-tol-mm S] [--pcg-rel-tol R] [--chord C] "
-               "[--model-decrease-tol T] [--profile] [--per-frame] [--output table|json]\n");
+               "[--newton-rel-tol R] [--step-tol-mm S] [--pcg-rel-tol R] [--pcg-max-its N] "
+               "[--chord C] [--model-decrease-tol T] [--profile] [--per-frame] [--output table|json]\n");
   return 2;
 }
 
@@ -585,6 +588,12 @@ int main(int argc, char** argv) {
        : arg == "--pcg-rel-tol"    ? cfg.pcg_relative_tolerance
        : arg == "--chord"          ? cfg.chord_contraction
                                    : cfg.model_decrease_tolerance) = v;
+    } else if (arg == "--pcg-max-its" && has_value) {
+      if (!ParseInt(argv[++i], 1, 10000, &v)) {
+        std::fprintf(stderr, "error: --pcg-max-its needs an integer in [1, 10000], got '%s'\n", argv[i]);
+        return 2;
+      }
+      cfg.pcg_max_iterations = static_cast<int>(v);
     } else if (arg == "--profile") {
       cfg.profile = true;
     } else if (arg == "--per-frame") {

@@ -46,6 +46,14 @@ solve::NewtonOptions InverseOptions::DefaultNewton() {
   // factorization the sensitivity solve leaves cached: chord steps reach
   // equilibrium there without assembling K.
   o.chord_contraction = 0.5;
+  // CG beyond ~30 iterations costs more than the factorization it avoids
+  // (~95k tets: one iteration 0.015–0.03 s, one factorization 0.4 s), and
+  // the fresh factor preconditions the next systems better: on the 95.5k
+  // generated face (60 frames, physeme-bench-invert) 30 gave 2.56 Newton
+  // iterations and 0.44 factorizations per warm frame, against 3.97 and 1.19
+  // with 60 (20: 2.68 and 0.53; 12: more factorizations again). ~30k trial
+  // points need 2–8 iterations and never reach either cap.
+  o.pcg_max_iterations = 30;
   return o;
 }
 
