@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from physeme.errors import PhysemeError
 from physeme.model.bundle import read_bundle
-from physeme.model.fit import fit_shape
+from physeme.model.fit import combined_target_mm, fit_shape
 from physeme.model.generate import muscles as template_muscles
 from physeme.model.ict import (
     FACE_VERTICES,
@@ -40,7 +40,10 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.25]",
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.25]; "
+    "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw 6 of the "
+    "target's ~20 mm at the chin, the saturated orbicularis unable to close the lips over "
+    "more [0.34]",
     "mouthPucker": "the lips come forward 2-3 mm of the target's 8-10 (the corners 3 of "
     "10) with the orbicularis saturated: protruding, the lips leave the teeth, which "
     "needs lip-teeth contact in the inverse instead of backs held to the bone [0.47]",
@@ -231,6 +234,36 @@ def test_fit_shape_explains_the_expression(
     assert fit["explained"] >= 0.7, fit
     assert len(fit["activations"]) == 39 + 2 * len(ICT_MUSCLES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
+
+
+def test_combined_target_adds_the_displacements_of_the_added_shapes(
+    ict_dir: Path, tmp_path: Path
+) -> None:
+    neutral = read_obj_vertices(ict_dir / "generic_neutral_mesh.obj")
+    jaw = read_obj_vertices(ict_dir / "jawOpen.obj")
+    close = read_obj_vertices(ict_dir / "mouthClose.obj")
+    np.testing.assert_array_equal(combined_target_mm(ict_dir / "jawOpen.obj"), jaw)
+    combined = combined_target_mm(ict_dir / "jawOpen.obj", [ict_dir / "mouthClose.obj"])
+    np.testing.assert_allclose(combined, jaw + close - neutral, atol=1e-9)
+    moved = np.linalg.norm(close - neutral, axis=1) > 1.0
+    assert moved.any() and np.abs(combined - jaw)[moved].max() > 1.0
+    # The order of the shapes does not matter, and the neutral adds nothing.
+    np.testing.assert_allclose(
+        combined_target_mm(ict_dir / "mouthClose.obj", [ict_dir / "jawOpen.obj"]),
+        combined,
+        atol=1e-9,
+    )
+    np.testing.assert_allclose(
+        combined_target_mm(
+            ict_dir / "jawOpen.obj", [ict_dir / "generic_neutral_mesh.obj"]
+        ),
+        jaw,
+        atol=1e-9,
+    )
+    alone = tmp_path / "mouthClose.obj"
+    alone.write_text((ict_dir / "mouthClose.obj").read_text())
+    with pytest.raises(IctError, match="no generic_neutral_mesh.obj beside it"):
+        combined_target_mm(ict_dir / "jawOpen.obj", [alone])
 
 
 def test_bad_inputs_are_clear_errors(imported: Path, tmp_path: Path) -> None:

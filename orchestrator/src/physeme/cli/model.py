@@ -221,6 +221,15 @@ def fit_shape_command(
     target: Annotated[
         Path, typer.Argument(help="An ICT-topology OBJ (e.g. an ICT-FaceKit expression shape).")
     ],
+    add: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--add",
+            help="Another ICT shape whose displacement from the neutral (the folder's "
+            "generic_neutral_mesh.obj) is added to TARGET's, as a blendshape rig combines "
+            "them (repeatable): ICT's mouthClose is made to be used over jawOpen.",
+        ),
+    ] = None,
     png: Annotated[
         Path | None,
         typer.Option(help="Where to write the picture (default: TARGET-fit.png here)."),
@@ -256,6 +265,7 @@ def fit_shape_command(
         png=picture,
         settings=inverse_settings({"contact": contact}),
         reply_timeout_s=timeout_s,
+        added=add or (),
     )
     summary = result.summary()
     if output is OutputFormat.json:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,13 @@ from physeme.jobs.shard_run import EndKind, ShardEnd, iter_shard
 from physeme.jobs.slots import ModelWorker
 from physeme.jobs.tasks import ShardTask
 from physeme.model.bundle import ModelBundle, read_bundle
-from physeme.model.ict import marker_vertex_ids, read_obj, read_obj_vertices
+from physeme.model.ict import (
+    NEUTRAL_MESH,
+    IctError,
+    marker_vertex_ids,
+    read_obj,
+    read_obj_vertices,
+)
 from physeme.settings import WorkerSettings
 from physeme.store.results import FrameRow
 from physeme.v1 import worker_pb2 as pb
@@ -80,11 +87,14 @@ class ShapeFit:
     neutral_markers_mm: FloatArray
     fit_nodes_mm: FloatArray
     png: Path | None = None
+    #: Shapes whose displacements were added to the target (combined_target_mm).
+    added: tuple[Path, ...] = ()
 
     def summary(self) -> dict[str, Any]:
         """The numbers, JSON-ready."""
         return {
             "target": str(self.target),
+            "added": [str(p) for p in self.added],
             "model": str(self.model),
             "rms_mm": self.rms_mm,
             "max_error_mm": self.max_error_mm,
@@ -105,15 +115,37 @@ class ShapeFit:
         }
 
 
-def target_markers_mm(model: ModelBundle, target: Path) -> FloatArray:
-    """The marker targets (M × 3 mm, model marker order) read off an ICT-topology OBJ.
+def combined_target_mm(target: Path, added: Sequence[Path] = ()) -> FloatArray:
+    """The vertices (mm) of ``target`` with the displacements of the ``added`` shapes.
+
+    How a blendshape rig combines expressions: target + Σ (shape − neutral), the
+    neutral being the ICT folder's generic_neutral_mesh.obj beside each added shape.
+    ICT-FaceKit's mouthClose, like ARKit's, is made to be used over jawOpen: alone it
+    lifts the lower lip through the upper teeth.
 
     Raises:
-        IctError: the model's markers are not ICT vertex markers, or the OBJ is not
+        IctError: a mesh is unreadable or not ICT topology, or an added shape has no
+            neutral beside it.
+    """
+    vertices = read_obj_vertices(target)
+    for shape in added:
+        neutral = shape.parent / NEUTRAL_MESH
+        if not neutral.is_file():
+            raise IctError(f"{shape}: no {NEUTRAL_MESH} beside it to take its displacement from")
+        vertices = vertices + read_obj_vertices(shape) - read_obj_vertices(neutral)
+    return vertices
+
+
+def target_markers_mm(model: ModelBundle, target: Path, added: Sequence[Path] = ()) -> FloatArray:
+    """The marker targets (M × 3 mm, model marker order) read off an ICT-topology OBJ
+    (with the displacements of the ``added`` shapes, :func:`combined_target_mm`).
+
+    Raises:
+        IctError: the model's markers are not ICT vertex markers, or a mesh is not
             ICT topology.
     """
     ids = marker_vertex_ids(model.marker_names)
-    vertices = read_obj_vertices(target)
+    vertices = combined_target_mm(target, added)
     if ids.max(initial=-1) >= len(vertices):
         raise PhysemeError(f"{target}: has no vertex {int(ids.max())} (a marker's id)")
     result: FloatArray = vertices[ids]
@@ -233,10 +265,13 @@ def fit_shape(
     worker_settings: WorkerSettings | None = None,
     stages: tuple[float, ...] = DEFAULT_STAGES,
     reply_timeout_s: float = 600.0,
+    added: Sequence[Path] = (),
 ) -> ShapeFit:
     """Fits the ICT-topology mesh ``target`` with the model ``bundle`` (see the module).
 
     Args:
+        added: Shapes whose displacements from the neutral are added to the target's
+            (:func:`combined_target_mm`; e.g. mouthClose over jawOpen).
         png: Where to write the picture (None: no picture).
         settings: InverseSettings fields over :data:`DEFAULT_SETTINGS`.
         stages: The continuation (:data:`DEFAULT_STAGES`), e.g. ``(0.5, 1.0, 1.0)``;
@@ -251,7 +286,7 @@ def fit_shape(
     started = time.perf_counter()
     _check_stages(stages)
     model = read_bundle(bundle)
-    target_mm = target_markers_mm(model, target)
+    target_mm = target_markers_mm(model, target, added)
     neutral_mm = model.marker_positions_m() * 1e3
     options = {**DEFAULT_SETTINGS, **(settings or {})}
     worker = ModelWorker(worker_settings)
@@ -290,6 +325,7 @@ def fit_shape(
         fit_markers_mm=fit_mm,
         neutral_markers_mm=neutral_mm,
         fit_nodes_mm=nodes_mm,
+        added=tuple(added),
     )
     if png is not None:
         render_fit(png, model, result)
@@ -326,8 +362,8 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(18, 7.5), dpi=100)
-    vertices, polygons = read_obj(fit.target)
-    target_mesh = vertices * 10.0
+    _, polygons = read_obj(fit.target)
+    target_mesh = combined_target_mm(fit.target, fit.added)
     face = [p for p in polygons if all(v < 9409 for v in p)]
     triangles = np.array(
         [(p[0], p[k], p[k + 1]) for p in face for k in range(1, len(p) - 1)], dtype=np.int64
@@ -336,7 +372,7 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
     hi = fit.neutral_markers_mm.max(axis=0) + 15.0
     _shaded(axes[0], target_mesh, triangles, 1.0)
     axes[0].scatter(*fit.target_markers_mm[:, :2].T, s=5, c="k", zorder=5)
-    axes[0].set_title(f"target: {fit.target.name}")
+    axes[0].set_title("target: " + " + ".join(p.name for p in (fit.target, *fit.added)))
     _shaded(axes[1], fit.fit_nodes_mm, model.skin_triangles, 1.0)
     axes[1].scatter(*fit.fit_markers_mm[:, :2].T, s=5, c="tab:blue", zorder=5, label="fit")
     axes[1].scatter(
