@@ -13,12 +13,10 @@ struct JFactor {
   double v, d1, d2;
 };
 
-// J^p above j_min, its 2nd-order Taylor polynomial about j_min below;
-// `power` = max(j, j_min)^p (computed by the caller, who shares one cube
-// root between the two powers).
-JFactor PowerFactor(double j, double p, double j_min, double power) {
+// J^p above j_min, its 2nd-order Taylor polynomial about j_min below.
+JFactor PowerFactor(double j, double p, double j_min) {
   const double at = j >= j_min ? j : j_min;
-  const double v = power;
+  const double v = std::pow(at, p);
   const double d1 = p * v / at;
   const double d2 = p * (p - 1.0) * v / (at * at);
   if (j >= j_min) return {v, d1, d2};
@@ -44,12 +42,8 @@ struct InvariantDerivatives {
 };
 
 InvariantDerivatives Derivatives(const MooneyRivlinParams& p, double i1, double i2, double j) {
-  // J^(-2/3) and J^(-4/3) from one cube root (std::pow twice cost ~5% of
-  // a Newton iteration's assembly).
-  const double root = std::cbrt(j >= p.j_min ? j : p.j_min);
-  const double power1 = 1.0 / (root * root);
-  const JFactor g1 = PowerFactor(j, -2.0 / 3.0, p.j_min, power1);
-  const JFactor g2 = PowerFactor(j, -4.0 / 3.0, p.j_min, power1 * power1);
+  const JFactor g1 = PowerFactor(j, -2.0 / 3.0, p.j_min);
+  const JFactor g2 = PowerFactor(j, -4.0 / 3.0, p.j_min);
   const JFactor h = LogSquaredFactor(j, p.j_min);
   InvariantDerivatives d;
   d.w = p.mu10 * (g1.v * i1 - 3.0) + p.mu01 * (g2.v * i2 - 3.0) + 0.5 * p.kappa * h.v;
@@ -70,47 +64,35 @@ Eigen::Matrix3d Cofactor(const Eigen::Matrix3d& f) {
   return c;
 }
 
-// Cross-product matrix: [v]× w = v × w.
-Eigen::Matrix3d Cross(const Eigen::Vector3d& v) {
-  Eigen::Matrix3d m;
-  m << 0.0, -v(2), v(1), v(2), 0.0, -v(0), -v(1), v(0), 0.0;
-  return m;
+// Levi-Civita symbol.
+int Epsilon(int i, int j, int k) {
+  return (i - j) * (j - k) * (k - i) / 2;
 }
 
-// d²W/dF² = wjj c cᵀ + w1j (g1 cᵀ + c g1ᵀ) + w2j (g2 cᵀ + c g2ᵀ)
-//          + w1 d²I1 + w2 d²I2 + wj d²J, with c = vec(cof F), g1 = vec(2F),
-// g2 = vec(2(I1 F − F C)) and, in 3 × 3 blocks (i, k) over rows i of F:
-//   d²I1 = 2 I,
-//   d²I2 = 4 vec F vec Fᵀ + 2(I1 I − δik C − F_k F_iᵀ − B_ik I)_(i,k),
-//   d²J_(i,k)  = −ε_ikm [F_m]× (i ≠ k),
-// F_i being row i of F as a column (so (F_k F_iᵀ)_jl = F_kj F_il).
 Matrix9d ExactHessian(const Eigen::Matrix3d& f, double i1, const InvariantDerivatives& d,
                       const Eigen::Matrix3d& cof) {
   const Eigen::Matrix3d c = f.transpose() * f;
   const Eigen::Matrix3d b = f * f.transpose();
   const Vector9d vc = Vec(cof);
-  const Vector9d vf = Vec(f);
-  const Vector9d u = Vec(2.0 * d.w1j * f + 2.0 * d.w2j * (i1 * f - f * c));
-  Matrix9d h = (d.wjj * vc + u) * vc.transpose() + vc * u.transpose();
-  h.noalias() += (4.0 * d.w2) * vf * vf.transpose();
-  const double two_w2 = 2.0 * d.w2;
-  const Eigen::Matrix3d diagonal_block =
-      (2.0 * d.w1 + two_w2 * i1) * Eigen::Matrix3d::Identity() - two_w2 * c;
-  for (int i = 0; i < 3; ++i) {
-    for (int k = 0; k < 3; ++k) {
-      Eigen::Matrix3d block = -two_w2 * f.row(k).transpose() * f.row(i);
-      block.diagonal().array() -= two_w2 * b(i, k);
-      if (i == k) {
-        block += diagonal_block;
-      } else {
-        const int m = 3 - i - k;
-        // ε_ikm for the distinct i, k, m: +1 for cyclic (i, k, m).
-        const double sign = (k == (i + 1) % 3) ? 1.0 : -1.0;
-        block -= (sign * d.wj) * Cross(f.row(m).transpose());
-      }
-      h.block<3, 3>(3 * i, 3 * k) += block;
-    }
-  }
+  const Vector9d vg1 = Vec(2.0 * f);
+  const Vector9d vg2 = Vec(2.0 * (i1 * f - f * c));
+  Matrix9d h = d.wjj * vc * vc.transpose() + d.w1j * (vg1 * vc.transpose() + vc * vg1.transpose()) +
+               d.w2j * (vg2 * vc.transpose() + vc * vg2.transpose());
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      for (int k = 0; k < 3; ++k)
+        for (int l = 0; l < 3; ++l) {
+          const double dik = i == k ? 1.0 : 0.0;
+          const double djl = j == l ? 1.0 : 0.0;
+          const double d2i2 = 2.0 * (2.0 * f(k, l) * f(i, j) + i1 * dik * djl - dik * c(l, j) -
+                                     f(i, l) * f(k, j) - b(i, k) * djl);
+          double d2j = 0.0;
+          if (i != k && j != l) {
+            const int m = 3 - i - k, n = 3 - j - l;
+            d2j = Epsilon(i, k, m) * Epsilon(j, l, n) * f(m, n);
+          }
+          h(3 * i + j, 3 * k + l) += 2.0 * d.w1 * dik * djl + d.w2 * d2i2 + d.wj * d2j;
+        }
   return h;
 }
 
