@@ -86,6 +86,8 @@ class ShapeFit:
     fit_markers_mm: FloatArray
     neutral_markers_mm: FloatArray
     fit_nodes_mm: FloatArray
+    #: Every vertex of the target mesh (with the added shapes), ICT order.
+    target_vertices_mm: FloatArray
     png: Path | None = None
     #: Shapes whose displacements were added to the target (combined_target_mm).
     added: tuple[Path, ...] = ()
@@ -128,24 +130,28 @@ def combined_target_mm(target: Path, added: Sequence[Path] = ()) -> FloatArray:
             neutral beside it.
     """
     vertices = read_obj_vertices(target)
+    neutrals: dict[Path, FloatArray] = {}  # One read per folder.
     for shape in added:
         neutral = shape.parent / NEUTRAL_MESH
-        if not neutral.is_file():
-            raise IctError(f"{shape}: no {NEUTRAL_MESH} beside it to take its displacement from")
-        vertices = vertices + read_obj_vertices(shape) - read_obj_vertices(neutral)
+        if neutral not in neutrals:
+            if not neutral.is_file():
+                raise IctError(
+                    f"{shape}: no {NEUTRAL_MESH} beside it to take its displacement from"
+                )
+            neutrals[neutral] = read_obj_vertices(neutral)
+        vertices = vertices + read_obj_vertices(shape) - neutrals[neutral]
     return vertices
 
 
-def target_markers_mm(model: ModelBundle, target: Path, added: Sequence[Path] = ()) -> FloatArray:
-    """The marker targets (M × 3 mm, model marker order) read off an ICT-topology OBJ
-    (with the displacements of the ``added`` shapes, :func:`combined_target_mm`).
+def target_markers_mm(model: ModelBundle, vertices: FloatArray, target: Path) -> FloatArray:
+    """The marker targets (M × 3 mm, model marker order) read off the vertices (mm) of
+    an ICT-topology mesh (:func:`combined_target_mm`; ``target`` names it in errors).
 
     Raises:
-        IctError: the model's markers are not ICT vertex markers, or a mesh is not
-            ICT topology.
+        IctError: the model's markers are not ICT vertex markers.
+        PhysemeError: the mesh lacks a marker's vertex.
     """
     ids = marker_vertex_ids(model.marker_names)
-    vertices = combined_target_mm(target, added)
     if ids.max(initial=-1) >= len(vertices):
         raise PhysemeError(f"{target}: has no vertex {int(ids.max())} (a marker's id)")
     result: FloatArray = vertices[ids]
@@ -286,7 +292,8 @@ def fit_shape(
     started = time.perf_counter()
     _check_stages(stages)
     model = read_bundle(bundle)
-    target_mm = target_markers_mm(model, target, added)
+    target_vertices = combined_target_mm(target, added)
+    target_mm = target_markers_mm(model, target_vertices, target)
     neutral_mm = model.marker_positions_m() * 1e3
     options = {**DEFAULT_SETTINGS, **(settings or {})}
     worker = ModelWorker(worker_settings)
@@ -325,6 +332,7 @@ def fit_shape(
         fit_markers_mm=fit_mm,
         neutral_markers_mm=neutral_mm,
         fit_nodes_mm=nodes_mm,
+        target_vertices_mm=target_vertices,
         added=tuple(added),
     )
     if png is not None:
@@ -363,7 +371,7 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
 
     fig, axes = plt.subplots(1, 3, figsize=(18, 7.5), dpi=100)
     _, polygons = read_obj(fit.target)
-    target_mesh = combined_target_mm(fit.target, fit.added)
+    target_mesh = fit.target_vertices_mm
     face = [p for p in polygons if all(v < 9409 for v in p)]
     triangles = np.array(
         [(p[0], p[k], p[k + 1]) for p in face for k in range(1, len(p) - 1)], dtype=np.int64
