@@ -23,7 +23,11 @@
 // frame, reused across frames), in this process, so rows compare on the same
 // machine state. The --newton-*/--step-tol-mm/--pcg-*/--chord/
 // --model-decrease-tol flags override the "default" set (to explore). Reported per row:
-// marker_rms_mm (RMS over frames and markers of the 3-D error), median and
+// marker_rms_mm (RMS over frames and markers of the 3-D error),
+// activation_rms (RMS over warm frames and muscles of the recovered minus the
+// simulated activations), equilibrium_marker_rms_mm (every 10th warm frame:
+// markers at the inverse's equilibrium against a tight re-solve at the same
+// activations and jaw, outside the timing), median and
 // p90 seconds per frame, factor_s (one numeric CHOLMOD factorization of K
 // at a mid-sequence state: the median of samples taken before and, every 10
 // frames, during the runs), frame_over_factor = median / factor_s, mean LM
@@ -112,6 +116,14 @@ struct Row {
   int markers = 0;
   double noise_mm = 0;
   double marker_rms_mm = 0;
+  // RMS over warm frames and muscles of the recovered minus the simulated
+  // activation: the accuracy a faster setting must not lose (same mesh, so
+  // noise and regularization set it, not the discretization).
+  double activation_rms = 0;
+  // RMS over every 10th warm frame and its markers of how far the inverse's
+  // (loose) equilibrium puts the markers from the tight one (ForwardNewton)
+  // at the same (a, θ): what the Newton tolerance costs in accuracy, mm.
+  double equilibrium_marker_rms_mm = 0;
   double median_frame_s = 0;
   double p90_frame_s = 0;
   double factor_s = 0;
@@ -312,6 +324,8 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     double sq = 0;
     long visible = 0;
     long lm = 0, newton = 0, sens = 0, factors = 0;
+    double activation_sq = 0;
+    std::vector<inverse::InverseState> sampled;  // For equilibrium_marker_rms_mm.
     inverse::ShardSolver solver(model, options);
     std::vector<double> cpu_seconds;
     double cpu_mark = CpuSeconds();
@@ -326,6 +340,7 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
         row.warm_lm_iters += static_cast<double>(r.lm_iterations) / (cfg.frames - 1);
         row.warm_newton_iters += static_cast<double>(r.newton_iterations) / (cfg.frames - 1);
         row.warm_factorizations += static_cast<double>(r.factorizations) / (cfg.frames - 1);
+        activation_sq += (r.activations - a[r.frame]).squaredNorm();
       }
       if (r.status == inverse::FrameStatus::kConverged) ++row.converged;
       sq += r.marker_rms_mm * r.marker_rms_mm * r.visible_markers;
@@ -334,7 +349,11 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
       newton += r.newton_iterations;
       sens += r.sensitivity_solves;
       factors += r.factorizations;
-      if (r.frame % kFactorSampleFrames == 0) sample_factor();
+      if (r.frame % kFactorSampleFrames == 0) {
+        sample_factor();
+        if (r.frame > 0 && r.status == inverse::FrameStatus::kConverged)
+          sampled.push_back(solver.state());
+      }
       if (cfg.per_frame)
         std::fprintf(stderr,
                      "  [%s] frame %3d: %s, %.3f s (%.2f factorizations: equilibria %.3f s, "
@@ -357,6 +376,7 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     row.cpu_frame_over_factor =
         row.cpu_factor_s > 0 ? row.cpu_median_frame_s / row.cpu_factor_s : 0.0;
     row.marker_rms_mm = std::sqrt(sq / std::max(1L, visible));
+    row.activation_rms = std::sqrt(activation_sq / std::max(1, (cfg.frames - 1) * n));
     row.median_frame_s = Percentile(seconds, 0.5);
     row.p90_frame_s = Percentile(seconds, 0.9);
     row.factor_s = Percentile(factor_times, 0.5);
@@ -375,6 +395,20 @@ std::vector<Row> Measure(const inverse::FaceModel& model, const std::string& nam
     }
     row.cold_median_frame_s = Percentile(cold, 0.5);
     row.peak_mem_mb = PeakMemoryMb();
+    // After the peak is read: this solver holds a factorization of its own.
+    solve::QuasistaticSolver tight(model.assembler(), ForwardNewton());
+    double equilibrium_sq = 0;
+    long equilibrium_markers = 0;
+    for (const inverse::InverseState& state : sampled) {
+      mesh::NodeMatrix exact = state.x;
+      if (tight.Solve(state.activations, state.jaw, &exact).status != solve::NewtonStatus::kConverged)
+        continue;
+      const inverse::MarkerFrame d =
+          model.markers().Positions(state.x) - model.markers().Positions(exact);
+      equilibrium_sq += 1e6 * d.squaredNorm();
+      equilibrium_markers += d.rows();
+    }
+    row.equilibrium_marker_rms_mm = std::sqrt(equilibrium_sq / std::max(1L, equilibrium_markers));
     rows.push_back(row);
   }
   return rows;
@@ -472,15 +506,15 @@ void Profile(const inverse::FaceModel& model, const Config& cfg) {
 }
 
 void PrintTable(const std::vector<Row>& rows) {
-  std::printf("%-9s %-10s %-15s %7s %6s %4s %5s %8s %9s %9s %9s %8s %7s %7s %7s %7s %6s %9s %8s %7s %7s %6s %6s %6s %8s %8s %7s\n",
-              "variant", "model", "jacobian", "tets", "frames", "mus", "noise", "rms_mm", "median_s", "p90_s",
+  std::printf("%-9s %-10s %-15s %7s %6s %4s %5s %8s %8s %7s %9s %9s %9s %8s %7s %7s %7s %7s %6s %9s %8s %7s %7s %6s %6s %6s %8s %8s %7s\n",
+              "variant", "model", "jacobian", "tets", "frames", "mus", "noise", "rms_mm", "act_rms", "eq_mm", "median_s", "p90_s",
               "factor_s", "frm/fac", "lm", "newton", "sens", "factors", "conv", "cold_s", "peak_MB",
               "eq_s", "sens_s", "w_lm", "w_newt", "w_fac", "cpu_med", "cpu_fac", "cpu_f/f");
   for (const Row& r : rows)
-    std::printf("%-9s %-10s %-15s %7d %6d %4d %5.2f %8.3f %9.4f %9.4f %9.4f %8.2f %7.2f %7.2f %7.2f %7.2f %6d %9.4f %8.0f %7.4f %7.4f %6.2f %6.2f %6.2f %8.4f %8.4f %7.2f\n",
+    std::printf("%-9s %-10s %-15s %7d %6d %4d %5.2f %8.3f %8.4f %7.4f %9.4f %9.4f %9.4f %8.2f %7.2f %7.2f %7.2f %7.2f %6d %9.4f %8.0f %7.4f %7.4f %6.2f %6.2f %6.2f %8.4f %8.4f %7.2f\n",
                 r.variant.c_str(), r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.noise_mm,
-                r.marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s, r.frame_over_factor,
-                r.lm_iters, r.newton_iters, r.sensitivity_solves, r.factorizations, r.converged,
+                r.marker_rms_mm, r.activation_rms, r.equilibrium_marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s,
+                r.frame_over_factor, r.lm_iters, r.newton_iters, r.sensitivity_solves, r.factorizations, r.converged,
                 r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s,
                 r.warm_lm_iters, r.warm_newton_iters, r.warm_factorizations,
                 r.cpu_median_frame_s, r.cpu_factor_s, r.cpu_frame_over_factor);
@@ -492,7 +526,9 @@ void PrintJson(const std::vector<Row>& rows) {
     const Row& r = rows[i];
     std::printf(
         "%s{\"variant\":\"%s\",\"model\":\"%s\",\"jacobian\":\"%s\",\"tets\":%d,\"frames\":%d,\"muscles\":%d,"
-        "\"markers\":%d,\"noise_mm\":%.6g,\"marker_rms_mm\":%.6g,\"median_frame_s\":%.6g,"
+        "\"markers\":%d,\"noise_mm\":%.6g,\"marker_rms_mm\":%.6g,\"activation_rms\":%.6g,"
+        "\"equilibrium_marker_rms_mm\":%.6g,"
+        "\"median_frame_s\":%.6g,"
         "\"p90_frame_s\":%.6g,\"factor_s\":%.6g,\"frame_over_factor\":%.6g,\"lm_iters\":%.6g,"
         "\"newton_iters\":%.6g,\"sensitivity_solves\":%.6g,\"factorizations\":%.6g,"
         "\"converged\":%d,\"cold_median_frame_s\":%.6g,\"peak_mem_mb\":%.6g,"
@@ -500,7 +536,7 @@ void PrintJson(const std::vector<Row>& rows) {
         "\"warm_newton_iters\":%.6g,\"warm_factorizations\":%.6g,"
         "\"cpu_median_frame_s\":%.6g,\"cpu_factor_s\":%.6g,\"cpu_frame_over_factor\":%.6g}",
         i ? "," : "", r.variant.c_str(), r.model.c_str(), r.jacobian.c_str(), r.tets, r.frames, r.muscles, r.markers,
-        r.noise_mm, r.marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s,
+        r.noise_mm, r.marker_rms_mm, r.activation_rms, r.equilibrium_marker_rms_mm, r.median_frame_s, r.p90_frame_s, r.factor_s,
         r.frame_over_factor, r.lm_iters, r.newton_iters, r.sensitivity_solves, r.factorizations,
         r.converged, r.cold_median_frame_s, r.peak_mem_mb, r.equilibrium_s, r.sensitivity_s,
         r.warm_lm_iters, r.warm_newton_iters, r.warm_factorizations, r.cpu_median_frame_s,

@@ -25,18 +25,20 @@ double Since(Clock::time_point t0) {
 solve::NewtonOptions InverseOptions::DefaultNewton() {
   solve::NewtonOptions o;
   // Equilibria only need to be as exact as the markers they are read at
-  // (their noise is ~0.5 mm): ‖f_F‖₂ ≤ 0.1 N (over all free dofs) leaves the
-  // marker RMS where 1e-7 N puts it (generated face, 29.8k tets, 120 frames
-  // of physeme-bench-invert: 1.123 mm at 0.1 N and at 3e-2 N; 1e-2–3e-2 N
-  // matched 1e-7 N before). The earlier 1e-7 N cost 1–2 more Newton
-  // iterations per trial point plus 1–2 per frame to re-tighten the start
-  // point; 3e-2 N cost ~1 more iteration per trial point than 0.1 N (4.25
-  // against 5.29 Newton iterations per warm frame, measured with an earlier
-  // form of the secant predictions). A warm frame's start point costs one
-  // force evaluation. The relative 1e-4 keeps cold starts (~10³ N start residuals)
-  // as tight as before. A resumed shard then repeats a continuous one to
-  // ~1e-4 in the activations instead of 1e-6 (see ResumesFromAnyCommittedState).
-  o.absolute_tolerance = 0.1;
+  // (their noise is ~0.5 mm): ‖f_F‖₂ ≤ 0.25 N (over all free dofs) moves the
+  // markers by 0.007 mm RMS from the tight equilibrium at the same (a, θ)
+  // (generated face, 29.8k tets, 60 frames of physeme-bench-invert,
+  // equilibrium_marker_rms_mm: 0.0034 mm at 0.1 N, 0.0071 at 0.25 N, 0.015 at
+  // 0.5 N; marker RMS 1.130 mm and activation RMS error 0.147–0.148 at all
+  // three). Trial points start 0.3–2.5 N out of balance and one Newton step
+  // brings most to ~0.1 N, so 0.1 N asked for a second iteration about half
+  // the time: 2.37 against 1.65 Newton iterations per warm frame (120
+  // frames), a median frame of 0.166 against 0.115 s. 0.5 N saved little
+  // more (1.54). A warm frame's start point costs one force evaluation. The
+  // relative 1e-4 keeps cold starts (~10³ N start residuals) as tight as
+  // before. A resumed shard then repeats a continuous one to ~1e-4 in the
+  // activations instead of 1e-6 (see ResumesFromAnyCommittedState).
+  o.absolute_tolerance = 0.25;
   o.relative_tolerance = 1e-4;
   o.linear_solver = solve::LinearSolverType::kPcgWithPreviousFactor;
   // The inverse never reads Sensitivities::indefinite_tets: skip its

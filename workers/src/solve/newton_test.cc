@@ -313,6 +313,42 @@ TEST_F(MuscleBundleTest, StepToleranceStopsWithinThatDistanceOfTheSolution) {
   EXPECT_FALSE(bad.IsValid(nullptr));
 }
 
+// A chord step that the cached factorization cannot make contract is not
+// tried again with that factorization: the next solve goes straight to
+// Newton (PCG on the fresh K, preconditioned by the old factor), and chord
+// steps come back once a new factorization is cached.
+TEST_F(MuscleBundleTest, ARejectedChordStepIsNotRetriedUntilTheNextFactorization) {
+  NewtonOptions o = Tight();
+  o.linear_solver = LinearSolverType::kPcgWithPreviousFactor;
+  // CG on the (SPD) projected K always succeeds: no factorization in between.
+  o.exact_hessian_near_solution = false;
+  o.pcg_max_iterations = 500;
+  o.chord_contraction = 0.5;
+  QuasistaticSolver solver(assembler_, o);
+  const Eigen::Vector3d closed = Eigen::Vector3d::Zero();
+  NodeMatrix x = mesh_.rest_positions();
+  // The factorization at rest (a = 0) is cached; a = 0.6 is far from it.
+  ASSERT_TRUE(solver.ComputeSensitivities(x, Eigen::VectorXd::Zero(1), closed).ok);
+  const NewtonSummary far = solver.Solve(Eigen::VectorXd::Constant(1, 0.6), closed, &x);
+  ASSERT_EQ(far.status, NewtonStatus::kConverged) << far.message;
+  ASSERT_EQ(far.factorizations, 0) << far.message;
+  EXPECT_EQ(far.rejected_chords, 1);
+  EXPECT_EQ(far.chord_iterations, 0);
+
+  const NewtonSummary next = solver.Solve(Eigen::VectorXd::Constant(1, 0.9), closed, &x);
+  ASSERT_EQ(next.status, NewtonStatus::kConverged) << next.message;
+  EXPECT_EQ(next.rejected_chords, 0);
+  EXPECT_EQ(next.chord_iterations, 0);
+  EXPECT_GT(next.pcg_iterations, 0);
+
+  // A fresh factorization at a = 0.9: a small change is reached by chord steps.
+  ASSERT_TRUE(solver.ComputeSensitivities(x, Eigen::VectorXd::Constant(1, 0.9), closed).ok);
+  const NewtonSummary near = solver.Solve(Eigen::VectorXd::Constant(1, 0.91), closed, &x);
+  ASSERT_EQ(near.status, NewtonStatus::kConverged) << near.message;
+  EXPECT_GT(near.chord_iterations, 0);
+  EXPECT_EQ(near.iterations, near.chord_iterations);
+}
+
 TEST_F(MuscleBundleTest, BadInputThrowsAndNeverReturnsNan) {
   QuasistaticSolver solver(assembler_);
   NodeMatrix x = mesh_.rest_positions();

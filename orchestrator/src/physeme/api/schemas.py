@@ -106,7 +106,8 @@ class JobOptions(BaseModel):
         le=10.0,
         allow_inf_nan=False,
         description="Force tolerance of every equilibrium solve, N over the free nodes "
-        "(absent: the worker's 0.1 N, as exact as 0.5 mm marker noise needs on the face). "
+        "(absent: the worker's 0.25 N, which moves the face's markers ~0.007 mm from the "
+        "exact equilibrium, far below 0.5 mm marker noise). "
         "Smaller costs Newton iterations and makes a shard resumed after a crash repeat an "
         "uninterrupted run more exactly (on a small, soft model: 4e-3 in the activations "
         "at 0.1 N, 3e-5 at 1e-3 N).",

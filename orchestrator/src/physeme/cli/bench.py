@@ -47,6 +47,8 @@ INVERT_COLUMNS = (
     "frames",
     "noise_mm",
     "marker_rms_mm",
+    "activation_rms",
+    "equilibrium_marker_rms_mm",
     "median_frame_s",
     "p90_frame_s",
     "factor_s",

@@ -199,14 +199,14 @@ struct InverseOptions {
   // On the generated face (29.8k tets, 120 frames, physeme-bench-invert)
   // trial equilibria then start closer (|f| 0.7–3.6 N after the prediction
   // instead of 2–5 N, traced on 40 frames with an earlier form that also
-  // corrected LM's model); together with DefaultNewton's
+  // corrected LM's model); together with DefaultNewton's then
   // 0.1 N, a warm frame took 4.3 instead of 7.0 Newton iterations at the
   // same marker RMS (1.124 mm).
   bool secant_updates = true;
   // kReuseAcrossFrames only (see there).
   int max_jacobian_age_frames = 4;
   int refresh_after_lm_iterations = 2;  // LM steps (FrameResult::lm_iterations).
-  // Newton for the equilibria. The default solves them to ‖f_F‖ ≤ 0.1 N or
+  // Newton for the equilibria. The default solves them to ‖f_F‖ ≤ 0.25 N or
   // 1e-4 of the start residual (marker accuracy, see DefaultNewton), uses
   // PCG preconditioned by the cached factorization (the sensitivity one at
   // the current iterate), and

@@ -92,8 +92,10 @@ struct NewtonOptions {
   // p = K_cached⁻¹ f, which needs no assembly and no factorization — one
   // back-substitution and one energy/force evaluation. The full step
   // (α = 1) is kept if it satisfies the line-search condition and lowers
-  // ‖f_F‖₂ at least by this factor; otherwise chord steps stop for the rest
-  // of the solve and regular Newton iterations take over. In [0, 1); 0
+  // ‖f_F‖₂ at least by this factor or to the convergence tolerance;
+  // otherwise chord steps stop, for the rest of this solve and of later ones
+  // until the next factorization (a stale factor does not get fresher), and
+  // regular Newton iterations take over. In [0, 1); 0
   // (default) = off. Counted in NewtonSummary::iterations and
   // chord_iterations. InverseOptions::DefaultNewton uses 0.5.
   double chord_contraction = 0.0;
@@ -128,6 +130,7 @@ struct NewtonSummary {
   int projected_fallbacks = 0;  // Exact K was not SPD → projected.
   int exact_iterations = 0;     // Newton steps taken with the exact Hessian.
   int chord_iterations = 0;     // Of `iterations`, chord steps (see chord_contraction).
+  int rejected_chords = 0;      // Chord steps tried and not kept (0 or 1 per solve).
   double initial_residual = 0.0;  // ‖f_F‖₂ at the start, N.
   double final_residual = 0.0;    // ‖f_F‖₂ at the end, N.
   double energy = 0.0;            // E at the end, J.
@@ -172,7 +175,10 @@ class QuasistaticSolver {
   const NewtonOptions& options() const { return options_; }
   void set_options(const NewtonOptions& options);
   // Forgets the cached factorization (the symbolic analysis is kept).
-  void DropFactorization() { have_factor_ = false; }
+  void DropFactorization() {
+    have_factor_ = false;
+    chord_rejected_since_factor_ = false;
+  }
   const SparseCholesky& cholesky() const { return cholesky_; }
 
  private:
@@ -183,15 +189,19 @@ class QuasistaticSolver {
                        NewtonSummary* summary);
   // PCG on stiffness_ preconditioned by cholesky_; returns iterations, or
   // −iterations on failure with *indefinite set when it met negative
-  // curvature (stiffness_ is not SPD).
+  // curvature (stiffness_ is not SPD). `preconditioned_rhs`, if not null, is
+  // cholesky_.Solve(rhs) already at hand (a rejected chord step's).
   int Pcg(const Eigen::VectorXd& rhs, double tolerance, Eigen::VectorXd* solution,
-          bool* indefinite) const;
+          bool* indefinite, const Eigen::VectorXd* preconditioned_rhs = nullptr) const;
 
   const fem::Assembler& assembler_;
   NewtonOptions options_;
   fem::StiffnessMatrix stiffness_;
   SparseCholesky cholesky_;
   bool have_factor_ = false;
+  // A chord step with the cached factorization was rejected (see
+  // NewtonOptions::chord_contraction); cleared by the next factorization.
+  bool chord_rejected_since_factor_ = false;
   bool last_solve_ended_exact_ = false;
 };
 
