@@ -185,6 +185,7 @@ def test_bundle_counts_agree_with_info_and_manifest(bundle_dir: Path) -> None:
         "rigid_markers": sum(m.rigid for m in bundle.markers),
         "fixed_nodes": len(bundle.fixed_nodes),
         "jaw_nodes": len(bundle.jaw_nodes),
+        "slide_nodes": len(bundle.slide_nodes),
         "skin_triangles": len(bundle.skin_triangles) // 3,
     }
     for key, value in counts.items():

@@ -23,6 +23,9 @@ from physeme.model.generate import (
 )
 from physeme.model.spec import REGIONS, AnatomySpec
 
+#: The generated face's regions: held, free and skin (it has no sliding surfaces).
+GENERATED_REGIONS = ("skin", "bone_fixed", "bone_jaw", "cavity")
+
 
 @pytest.fixture(scope="module")
 def spec_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -50,7 +53,9 @@ def test_surface_is_a_closed_consistently_oriented_manifold(spacing: float) -> N
     # Genus 1 (the mouth slit goes through): V − E + F = 2 − 2g = 0.
     edges = len(directed) // 2
     assert len(v) - edges + len(f) == 0
-    assert set(np.unique(surface.regions)) == set(range(len(REGIONS)))
+    assert set(np.unique(surface.regions)) == {
+        REGIONS.index(r) for r in GENERATED_REGIONS
+    }
 
 
 def test_flesh_thickness_matches_tissue_depth_tables() -> None:
@@ -138,7 +143,7 @@ def test_spec_has_the_atlas_muscles_markers_and_jaw(spec_dir: Path) -> None:
 def test_surface_obj_groups_every_face(spec_dir: Path) -> None:
     lines = (spec_dir / "surface.obj").read_text().splitlines()
     groups = [line.split()[1] for line in lines if line.startswith("g ")]
-    assert set(groups) == set(REGIONS)
+    assert set(groups) == set(GENERATED_REGIONS)
     first_face = next(i for i, line in enumerate(lines) if line.startswith("f "))
     assert lines[first_face - 1].startswith("g ")
 

@@ -43,15 +43,15 @@ SHORT_OF_GOAL: dict[str, str] = {
     "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.25]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw 6 of the "
     "target's ~20 mm at the chin, the saturated orbicularis unable to close the lips over "
-    "more [0.34]",
-    "mouthPucker": "the lips come forward 2-3 mm of the target's 8-10 (the corners 3 of "
-    "10) with the orbicularis saturated: protruding, the lips leave the teeth, which "
-    "needs lip-teeth contact in the inverse instead of backs held to the bone [0.47]",
-    "mouthSmile_L": "the corner follows the dental arch back 5-9 mm in the target, 3-5 in "
-    "the fit (no lip-teeth contact), and the cheek beside the cut rim rises 4-5 mm in the "
-    "target, 1 mm in the fit [0.64]",
+    "more [0.32]",
+    "mouthPucker": "the lips come forward 2-4 mm of the target's 8-10 with the orbicularis "
+    "saturated; the lips' backs sliding on the teeth (or free to leave them: +0.005) do not "
+    "change it, 3x the orbicularis' stress adds 0.03 [0.45]",
+    "mouthSmile_L": "the corner moves out 11 mm and back 6 where the target moves out 7 "
+    "and back 9 (along the dental arch), and the cheek beside the cut rim rises 4-5 mm "
+    "in the target, 1-3 in the fit [0.65]",
     "mouthStretch_L": "the corner moves back 4 of the target's 6-7 mm (the arch again) "
-    "and the lower cheek beside it lags [0.54]",
+    "and the lower cheek beside it lags [0.60]",
 }
 
 
@@ -139,15 +139,28 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     stomion_y = neutral[LANDMARK_VERTICES[62], 1] * 1e-3
     assert np.median(model.nodes_m[model.jaw_nodes, 1]) < stomion_y - 0.01
     assert np.median(model.nodes_m[model.fixed_nodes, 1]) > stomion_y + 0.01
-    # The lips' backs rest on the teeth: behind the upper lip the maxilla holds the
-    # flesh, behind the lower lip the mandible (the generated face's rule, a free
-    # back of the lips, leaves only a handful of held nodes there).
+    # The lips' backs rest on the teeth: behind the upper lip the flesh slides on the
+    # maxilla, behind the lower lip on the mandible, the bone's normal pointing back
+    # into the teeth (the generated face's rule, a free back of the lips, leaves no
+    # sliding nodes there). Sliding nodes are free nodes.
     nodes_mm = model.nodes_m * 1e3
-    for landmark, held in ((51, model.fixed_nodes), (57, model.jaw_nodes)):
+    slide = np.asarray(model.proto.slide_nodes, dtype=np.int64)
+    normals = np.asarray(model.proto.slide_normals).reshape(-1, 3)
+    on_jaw = np.asarray(model.proto.slide_on_jaw, dtype=bool)
+    assert len(np.intersect1d(slide, np.r_[model.fixed_nodes, model.jaw_nodes])) == 0
+    for landmark, bone in ((51, ~on_jaw), (57, on_jaw)):
         labrale = neutral[LANDMARK_VERTICES[landmark]]
-        behind = (np.abs(nodes_mm[held, :2] - labrale[:2]) < (12.0, 10.0)).all(axis=1)
-        assert behind.sum() >= 20, (landmark, int(behind.sum()))
-        assert (nodes_mm[held[behind], 2] < labrale[2] - 15.0).all()
+        near = (np.abs(nodes_mm[slide, :2] - labrale[:2]) < (12.0, 10.0)).all(axis=1)
+        behind = near & bone
+        assert behind.sum() >= 12, (landmark, int(behind.sum()))
+        assert (nodes_mm[slide[behind], 2] < labrale[2] - 15.0).all()
+        assert (normals[behind, 2] < -0.5).all()
+        assert not (near & ~bone).any()  # each lip on its own jaw
+    # Below the free band between the jaws the flesh slides over the mandible's body,
+    # on both sides (the inner surface there lies 25-40 mm from the midline).
+    for side in (-1.0, 1.0):
+        body = (side * nodes_mm[slide, 0] > 25.0) & on_jaw
+        assert body.sum() >= 10, (side, int(body.sum()))
     # In front of the ears, beside the mouth, the cut rim is held by the skull (the
     # parotid fascia anchors the risorius and the cheek's fascia); below the occlusal
     # level it stays free, so the maxilla's and the mandible's nodes never meet there.
@@ -197,6 +210,19 @@ def test_fit_recovers_a_shape_the_model_made(
     fit = fit_shape(imported, target)
     assert fit.displacement_rms_mm > 1.0
     assert fit.rms_mm < 0.1 * fit.displacement_rms_mm and fit.explained > 0.9
+    # The upper lip's back slides along the maxilla (the skull does not move) and
+    # stays on it: its displacement is tangential to the bone.
+    slide = np.asarray(model.proto.slide_nodes, dtype=np.int64)
+    normals = np.asarray(model.proto.slide_normals).reshape(-1, 3)
+    on_skull = ~np.asarray(model.proto.slide_on_jaw, dtype=bool)
+    moved = fit.fit_nodes_mm[slide[on_skull]] - model.nodes_m[slide[on_skull]] * 1e3
+    normal_mm = np.abs(np.einsum("ij,ij->i", moved, normals[on_skull]))
+    tangential_mm = np.linalg.norm(moved, axis=1)
+    assert tangential_mm.max() > 0.5
+    assert normal_mm.max() < 0.02 * tangential_mm.max(), (
+        normal_mm.max(),
+        tangential_mm.max(),
+    )
     # The reported fit is the equilibrium the inverse solved (the same markers' RMS).
     assert fit.inverse_rms_mm is not None
     assert abs(fit.rms_mm - fit.inverse_rms_mm) < 0.02 + 0.05 * fit.rms_mm

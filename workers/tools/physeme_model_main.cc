@@ -119,7 +119,8 @@ int Info(const std::vector<std::string>& positional, bool json) {
   std::ostringstream text;
   text << positional[0] << " (sha256 " << loaded.sha256 << ")\n"
             << "  nodes " << info.nodes << " (fixed " << info.fixed_nodes << ", jaw "
-            << info.jaw_nodes << ", free " << info.free_nodes << ")\n"
+            << info.jaw_nodes << ", free " << info.free_nodes << ", of them sliding on bone "
+            << info.slide_nodes << ")\n"
             << "  tets " << info.tets << ", volume " << info.volume_cm3 << " cm³, non-positive "
             << info.nonpositive_tets << "\n"
             << "  dihedral angles " << info.min_dihedral_deg << "–" << info.max_dihedral_deg

@@ -105,11 +105,13 @@ bool Materials::IsValid(std::string* why) const {
   return true;
 }
 
-Assembler::Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw)
-    : mesh_(mesh), materials_(std::move(materials)), jaw_(jaw) {
+Assembler::Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw,
+                     SlidingSupport sliding)
+    : mesh_(mesh), materials_(std::move(materials)), jaw_(jaw), sliding_(std::move(sliding)) {
   std::string why;
   if (!materials_.IsValid(&why)) Fail("invalid materials: " + why);
   if (!jaw_.IsValid(&why)) Fail("invalid jaw frame: " + why);
+  if (!sliding_.IsValid(mesh.num_nodes(), &why)) Fail(why);
   if (materials_.regions.empty()) materials_.regions.resize(1);
   if (materials_.muscles.empty()) materials_.muscles.resize(mesh.num_muscles());
   if (static_cast<int>(materials_.regions.size()) < mesh.num_materials()) {
@@ -190,6 +192,47 @@ Assembler::Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame ja
     }
   }
   std::fill(pattern_.valuePtr(), pattern_.valuePtr() + pattern_.nonZeros(), 0.0);
+  // Sliding nodes: free, and their diagonal blocks' places in K_FF.
+  bool any_on_jaw = false;
+  for (size_t i = 0; i < sliding_.nodes.size(); ++i) {
+    const int k = free_index_[sliding_.nodes[i]];
+    if (k < 0)
+      Fail("sliding node " + std::to_string(sliding_.nodes[i]) + " is fixed or jaw-driven");
+    slide_free_.push_back(k);
+    std::array<int, 6> block{};
+    for (int j = 0, pair = 0; j < 3; ++j)
+      for (int r = 0; r <= j; ++r, ++pair) {
+        const int col = 3 * k + j;
+        const int* it = std::lower_bound(inner + outer(col), inner + outer(col + 1), 3 * k + r);
+        block[pair] = static_cast<int>(it - inner);
+      }
+    slide_block_.push_back(block);
+    any_on_jaw |= sliding_.on_jaw[i] != 0;
+  }
+  if (any_on_jaw) {
+    // a: any jaw node; b: the farthest from a; c: the farthest from the line ab.
+    const auto& jaw_nodes = mesh.jaw_nodes();
+    const mesh::NodeMatrix& rest = mesh.rest_positions();
+    if (jaw_nodes.size() < 3) Fail("nodes slide on the mandible, which has fewer than 3 nodes");
+    const int a = jaw_nodes.front();
+    int b = a, c = a;
+    for (int n : jaw_nodes)
+      if ((rest.row(n) - rest.row(a)).squaredNorm() > (rest.row(b) - rest.row(a)).squaredNorm())
+        b = n;
+    const Eigen::Vector3d ab = (rest.row(b) - rest.row(a)).transpose();
+    double best = 0.0;
+    for (int n : jaw_nodes) {
+      const double area = ab.cross((rest.row(n) - rest.row(a)).transpose()).norm();
+      if (area > best) best = area, c = n;
+    }
+    const Eigen::Vector3d ac = (rest.row(c) - rest.row(a)).transpose();
+    if (!(best > 1e-6 * ab.squaredNorm()) || ab.norm() == 0.0)
+      Fail("nodes slide on the mandible, whose nodes are collinear");
+    Eigen::Matrix3d frame;
+    frame << ab, ac, ab.cross(ac);
+    jaw_reference_ = {a, b, c};
+    jaw_reference_frame_inverse_ = frame.inverse();
+  }
   lower_neighbors.clear();
   lower_neighbors.shrink_to_fit();
 
@@ -344,6 +387,8 @@ AssemblySummary Assembler::EvaluateImpl(const mesh::NodeMatrix& x,
     summary.energy_magnitude += std::abs(energy[t]);
     summary.indefinite_tets += indefinite[t];
   }
+  summary.energy += AddSliding(x, forces, stiffness, &summary.energy_magnitude);
+  if (jaw_forces != nullptr && kind != HessianKind::kNone) AddSlidingJawForces(x, *theta, jaw_forces);
   summary.seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return summary;
@@ -362,7 +407,7 @@ double Assembler::Energy(const mesh::NodeMatrix& x, const Eigen::VectorXd& activ
   });
   double sum = 0.0;
   for (double e : energy) sum += e;
-  return sum;
+  return sum + AddSliding(x, nullptr, nullptr, nullptr);
 }
 
 mesh::NodeMatrix Assembler::NodalForces(const mesh::NodeMatrix& x,
@@ -374,6 +419,15 @@ mesh::NodeMatrix Assembler::NodalForces(const mesh::NodeMatrix& x,
     EvaluateTet(mesh_, materials_, t, x, activations, HessianKind::kNone, true, false, false, &s);
     for (int a = 0; a < 4; ++a) out.row(mesh_.tets()(t, a)) += s.forces.segment<3>(3 * a).transpose();
   });
+  if (!sliding_.empty()) {
+    const Eigen::Isometry3d pose = JawPoseOf(x);
+    for (size_t i = 0; i < sliding_.nodes.size(); ++i) {
+      const int n = sliding_.nodes[i];
+      out.row(n) += SlidingTerm(sliding_, static_cast<int>(i), x.row(n).transpose(),
+                                mesh_.rest_positions().row(n).transpose(), pose)
+                        .force.transpose();
+    }
+  }
   return out;
 }
 
@@ -436,7 +490,54 @@ Eigen::MatrixXd Assembler::JawForceSensitivity(const mesh::NodeMatrix& x,
       if (k >= 0) out.block<3, 3>(3 * k, 0) += df.block<3, 3>(3 * a, 0);
     }
   });
+  AddSlidingJawForces(x, theta, &out);
   return out;
+}
+
+Eigen::Isometry3d Assembler::JawPoseOf(const mesh::NodeMatrix& x) const {
+  Eigen::Isometry3d pose = Eigen::Isometry3d::Identity();
+  if (jaw_reference_[0] < 0) return pose;
+  const auto [a, b, c] = jaw_reference_;
+  const Eigen::Vector3d ab = (x.row(b) - x.row(a)).transpose();
+  const Eigen::Vector3d ac = (x.row(c) - x.row(a)).transpose();
+  Eigen::Matrix3d frame;
+  frame << ab, ac, ab.cross(ac);
+  pose.linear() = frame * jaw_reference_frame_inverse_;
+  pose.translation() = x.row(a).transpose() - pose.linear() * mesh_.rest_positions().row(a).transpose();
+  return pose;
+}
+
+double Assembler::AddSliding(const mesh::NodeMatrix& x, Eigen::VectorXd* forces,
+                             StiffnessMatrix* stiffness, double* magnitude) const {
+  if (sliding_.empty()) return 0.0;
+  const Eigen::Isometry3d pose = JawPoseOf(x);
+  double energy = 0.0;
+  for (size_t i = 0; i < sliding_.nodes.size(); ++i) {
+    const int n = sliding_.nodes[i];
+    const SlidingNodeTerm term = SlidingTerm(sliding_, static_cast<int>(i), x.row(n).transpose(),
+                                             mesh_.rest_positions().row(n).transpose(), pose);
+    energy += term.energy;
+    const int k = slide_free_[i];
+    if (forces != nullptr) forces->segment<3>(3 * k) += term.force;
+    if (stiffness != nullptr) {
+      double* values = stiffness->valuePtr();
+      for (int j = 0, pair = 0; j < 3; ++j)
+        for (int r = 0; r <= j; ++r, ++pair) values[slide_block_[i][pair]] += term.hessian(r, j);
+    }
+  }
+  if (magnitude != nullptr) *magnitude += energy;  // Each term is ≥ 0.
+  return energy;
+}
+
+void Assembler::AddSlidingJawForces(const mesh::NodeMatrix& x, const Eigen::Vector3d& theta,
+                                    Eigen::MatrixXd* jaw_forces) const {
+  for (size_t i = 0; i < sliding_.nodes.size(); ++i) {
+    if (sliding_.on_jaw[i] == 0) continue;
+    const int n = sliding_.nodes[i];
+    jaw_forces->block<3, 3>(3 * slide_free_[i], 0) += SlidingJawForceSensitivity(
+        sliding_, static_cast<int>(i), x.row(n).transpose(),
+        mesh_.rest_positions().row(n).transpose(), jaw_, theta);
+  }
 }
 
 }  // namespace physeme::fem

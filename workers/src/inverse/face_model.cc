@@ -21,11 +21,13 @@ bool JawLimits::IsValid(std::string* why) const {
 }
 
 FaceModel::FaceModel(mesh::TetMesh mesh, fem::Materials materials, fem::JawFrame jaw,
-                     JawLimits limits, std::vector<markers::EmbeddedMarker> marker_list)
+                     JawLimits limits, std::vector<markers::EmbeddedMarker> marker_list,
+                     fem::SlidingSupport sliding)
     : mesh_(std::make_unique<mesh::TetMesh>(std::move(mesh))), limits_(limits) {
   std::string why;
   if (!limits_.IsValid(&why)) throw std::invalid_argument("FaceModel: " + why);
-  assembler_ = std::make_unique<fem::Assembler>(*mesh_, std::move(materials), jaw);
+  assembler_ = std::make_unique<fem::Assembler>(*mesh_, std::move(materials), jaw,
+                                                std::move(sliding));
   markers_ = markers::MarkerSet::Create(std::move(marker_list), mesh_->num_nodes());
   if (markers_.size() == 0) throw std::invalid_argument("FaceModel: the model has no markers");
 }
@@ -76,7 +78,15 @@ FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
     e.rigid = m.rigid();
     list.push_back(std::move(e));
   }
-  return FaceModel(std::move(mesh), std::move(materials), jaw, limits, std::move(list));
+  fem::SlidingSupport sliding;
+  const int num_slide = bundle.slide_nodes_size();
+  sliding.nodes.assign(bundle.slide_nodes().begin(), bundle.slide_nodes().end());
+  sliding.normals = Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>>(
+      bundle.slide_normals().data(), num_slide, 3);
+  sliding.areas = Eigen::Map<const Eigen::VectorXd>(bundle.slide_areas_m2().data(), num_slide);
+  sliding.on_jaw.assign(bundle.slide_on_jaw().begin(), bundle.slide_on_jaw().end());
+  return FaceModel(std::move(mesh), std::move(materials), jaw, limits, std::move(list),
+                   std::move(sliding));
 }
 
 }  // namespace physeme::inverse

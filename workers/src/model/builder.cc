@@ -501,6 +501,19 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
       ++it->second.second;
     }
   std::vector<char> fixed(num_nodes, 0), jaw(num_nodes, 0);
+  // Sliding faces: per node and bone (0 skull, 1 mandible), the area-weighted
+  // normal sum (|Σ| = 2 × area: cross products) and a third of the faces' area.
+  std::vector<std::array<Eigen::Vector3d, 2>> slide_normal(
+      num_nodes, {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()});
+  std::vector<std::array<double, 2>> slide_area(num_nodes, {0.0, 0.0});
+  auto add_sliding = [&](const std::array<int, 3>& tri, int bone) {
+    const Eigen::Vector3d a = tg.nodes[tri[0]], b = tg.nodes[tri[1]], c = tg.nodes[tri[2]];
+    const Eigen::Vector3d cross = (b - a).cross(c - a);  // Outward: into the bone.
+    for (int n : tri) {
+      slide_normal[n][bone] += cross;
+      slide_area[n][bone] += cross.norm() / 6.0;
+    }
+  };
   for (const auto& [key, value] : open) {
     if (value.second != 1) continue;
     auto region = tg.face_region.find(key);
@@ -520,11 +533,28 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
       case Region::kBoneJaw:
         for (int c : tri) jaw[c] = 1;
         break;
+      case Region::kSlideFixed:
+        add_sliding(tri, 0);
+        break;
+      case Region::kSlideJaw:
+        add_sliding(tri, 1);
+        break;
     }
   }
   for (int n = 0; n < num_nodes; ++n) {
     if (fixed[n]) bundle.add_fixed_nodes(n);
     else if (jaw[n]) bundle.add_jaw_nodes(n);
+  }
+  // A node on both bones' sliding faces slides on the one with more of its area;
+  // held nodes (fixed or jaw) do not slide.
+  for (int n = 0; n < num_nodes; ++n) {
+    if (fixed[n] || jaw[n] || slide_area[n][0] + slide_area[n][1] <= 0.0) continue;
+    const int bone = slide_area[n][1] > slide_area[n][0] ? 1 : 0;
+    const Eigen::Vector3d normal = slide_normal[n][bone].normalized();
+    bundle.add_slide_nodes(n);
+    for (int c = 0; c < 3; ++c) bundle.add_slide_normals(normal[c]);
+    bundle.add_slide_areas_m2(slide_area[n][bone] * kMetresPerMm * kMetresPerMm);
+    bundle.add_slide_on_jaw(bone == 1);
   }
 
   // --- Materials and muscles -------------------------------------------------

@@ -3,14 +3,17 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <set>
 #include <sstream>
 
+#include "physeme/inverse/face_model.h"
 #include "physeme/model/bundle.h"
 #include "physeme/model/info.h"
 #include "physeme/model/sha256.h"
+#include "physeme/solve/newton.h"
 #include "surface.h"
 #include "test_spec.h"
 
@@ -481,6 +484,57 @@ TEST(ModelBuilder, BadSpecsAreRejectedAndWriteNothing) {
   fs::remove_all(dir);
 }
 
+// The back above the slot slides on the skull instead of being held by it: its
+// nodes become sliding nodes (free) on the back's plane with the outward normal,
+// and in a solve they move along the back but not off it, while the nodes of the
+// mandible's back (held) do not move at all.
+TEST(ModelBuilder, SlidingRegionsGiveFreeNodesThatStayOnTheBone) {
+  const fs::path dir = testing::TempDir("sliding");
+  std::string obj = testing::TestSurfaceObj();
+  obj.replace(obj.find("g bone_fixed"), 12, "g slide_fixed");
+  testing::WriteTestSpec(dir / "spec", testing::TestAnatomyJson(), obj);
+  BuildOptions options;
+  options.target_tets = 3000;
+  const v1::ModelBundle b = BuildModel(ReadAnatomySpec((dir / "spec").string()), options);
+  ASSERT_GT(b.slide_nodes_size(), 10);
+  EXPECT_EQ(b.fixed_nodes_size(), 0);
+  ASSERT_GT(b.jaw_nodes_size(), 0);
+  const std::set<int> jaw(b.jaw_nodes().begin(), b.jaw_nodes().end());
+  double area = 0.0;
+  for (int i = 0; i < b.slide_nodes_size(); ++i) {
+    const int n = b.slide_nodes(i);
+    EXPECT_FALSE(jaw.count(n)) << "the line z = 28 mm is on both bones: the jaw holds it";
+    const Eigen::Vector3d x = Node(b, n);
+    EXPECT_NEAR(x.y(), 0.020, 1e-12);
+    EXPECT_GT(x.z(), 0.028 + 1e-9);
+    EXPECT_NEAR(b.slide_normals(3 * i + 1), 1.0, 1e-9);  // +y: out of the flesh, into the bone.
+    EXPECT_FALSE(b.slide_on_jaw(i));
+    area += b.slide_areas_m2(i);
+  }
+  // The back above the slot is 80 × 32 mm; the nodes on its lower edge are the jaw's.
+  EXPECT_LT(area, 80e-3 * 32e-3 * (1 + 1e-9));
+  EXPECT_GT(area, 0.9 * 80e-3 * 32e-3);
+
+  const inverse::FaceModel model = inverse::FaceModel::FromBundle(b);
+  solve::QuasistaticSolver solver(model.assembler());
+  mesh::NodeMatrix x = model.mesh().rest_positions();
+  Eigen::VectorXd a = Eigen::VectorXd::Zero(model.num_muscles());
+  a(0) = a(2) = 1.0;  // The upper lip's ring and the vertical muscle.
+  const solve::NewtonSummary summary = solver.Solve(a, Eigen::Vector3d::Zero(), &x);
+  ASSERT_EQ(summary.status, solve::NewtonStatus::kConverged) << summary.message;
+  double along = 0.0, off = 0.0;
+  for (int n : b.slide_nodes()) {
+    const Eigen::Vector3d d = (x.row(n) - model.mesh().rest_positions().row(n)).transpose();
+    along = std::max(along, std::hypot(d.x(), d.z()));
+    off = std::max(off, std::abs(d.y()));
+  }
+  EXPECT_GT(along, 1e-4);          // The back slides (over 0.1 mm) ...
+  EXPECT_LT(off, 1e-3 * along);    // ... staying on the bone's plane.
+  for (int n : b.jaw_nodes())
+    EXPECT_LT((x.row(n) - model.mesh().rest_positions().row(n)).norm(), 1e-12);
+  fs::remove_all(dir);
+}
+
 // --- corrupt bundles -----------------------------------------------------------
 
 TEST_F(BuiltModel, CorruptBundlesAreRejectedNamingTheField) {
@@ -513,6 +567,27 @@ TEST_F(BuiltModel, CorruptBundlesAreRejectedNamingTheField) {
   b = bundle();
   b.mutable_muscles(1)->set_tet_count(1);
   expect_error(b, "muscles[1].tet_count");
+  // Sliding nodes: free ones, each with a unit normal, an area and its bone.
+  auto slide = [](v1::ModelBundle* m, int node, double nx) {
+    m->add_slide_nodes(node);
+    m->add_slide_normals(nx);
+    m->add_slide_normals(0.0);
+    m->add_slide_normals(0.0);
+    m->add_slide_areas_m2(1e-6);
+    m->add_slide_on_jaw(false);
+  };
+  b = bundle();
+  slide(&b, b.fixed_nodes(0), 1.0);
+  expect_error(b, "slide_nodes[0]: node");
+  b = bundle();
+  const int free_node = b.skin_triangles(0);
+  slide(&b, free_node, 0.5);
+  expect_error(b, "slide_normals[0]: is not a unit vector");
+  b = bundle();
+  slide(&b, free_node, 1.0);
+  ValidateBundle(b);  // A valid one passes ...
+  b.mutable_slide_areas_m2()->RemoveLast();
+  expect_error(b, "slide_areas_m2: has 0 values, expected 1");  // ... and without its area not.
   // Geometry: an inverted tet passes the field checks but not TetMesh::Create.
   b = bundle();
   std::swap(*b.mutable_tets()->Mutable(1), *b.mutable_tets()->Mutable(2));

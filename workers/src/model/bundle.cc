@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <set>
 #include <sstream>
 #include <stdexcept>
 #include <vector>
@@ -199,6 +200,27 @@ void ValidateBundle(const v1::ModelBundle& b) {
       if (b.fixed_nodes(i) < b.jaw_nodes(j)) ++i; else ++j;
     }
   }
+  c.SortedUnique(b.slide_nodes(), "slide_nodes");
+  c.Indices(b.slide_nodes(), 0, num_nodes, "slide_nodes", "nodes");
+  c.Size(b.slide_normals(), 3 * b.slide_nodes_size(), "slide_normals");
+  c.Finite(b.slide_normals(), "slide_normals");
+  c.Size(b.slide_areas_m2(), b.slide_nodes_size(), "slide_areas_m2");
+  c.Size(b.slide_on_jaw(), b.slide_nodes_size(), "slide_on_jaw");
+  {
+    const std::set<int> held(b.fixed_nodes().begin(), b.fixed_nodes().end());
+    const std::set<int> jaw(b.jaw_nodes().begin(), b.jaw_nodes().end());
+    for (int i = 0; i < b.slide_nodes_size(); ++i) {
+      const std::string field = "slide_nodes[" + std::to_string(i) + "]";
+      if (held.count(b.slide_nodes(i)) || jaw.count(b.slide_nodes(i)))
+        c.Fail(field, "node " + std::to_string(b.slide_nodes(i)) +
+                          " is also fixed or jaw-driven (a sliding node is free)");
+      const double nx = b.slide_normals(3 * i), ny = b.slide_normals(3 * i + 1),
+                   nz = b.slide_normals(3 * i + 2);
+      if (std::abs(std::sqrt(nx * nx + ny * ny + nz * nz) - 1.0) > 1e-6)
+        c.Fail("slide_normals[" + std::to_string(i) + "]", "is not a unit vector");
+      c.Positive(b.slide_areas_m2(i), "slide_areas_m2[" + std::to_string(i) + "]");
+    }
+  }
   c.Multiple(b.skin_triangles(), 3, "skin_triangles");
   c.Indices(b.skin_triangles(), 0, num_nodes, "skin_triangles", "nodes");
   c.Multiple(b.cavity_triangles(), 3, "cavity_triangles");
@@ -361,7 +383,8 @@ std::string WriteBundle(const v1::ModelBundle& bundle, const std::string& out_di
           {"skin_triangles", bundle.skin_triangles_size() / 3},
           {"cavity_triangles", bundle.cavity_triangles_size() / 3},
           {"fixed_nodes", bundle.fixed_nodes_size()},
-          {"jaw_nodes", bundle.jaw_nodes_size()}}}};
+          {"jaw_nodes", bundle.jaw_nodes_size()},
+          {"slide_nodes", bundle.slide_nodes_size()}}}};
     WriteAll(temp / "manifest.json", manifest.dump(2) + "\n");
     if (replacing) fs::rename(out, old);
     fs::rename(temp, out);

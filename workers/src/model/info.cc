@@ -61,6 +61,7 @@ BundleInfo ComputeBundleInfo(const v1::ModelBundle& b) {
   info.fixed_nodes = b.fixed_nodes_size();
   info.jaw_nodes = b.jaw_nodes_size();
   info.free_nodes = info.nodes - info.fixed_nodes - info.jaw_nodes;
+  info.slide_nodes = b.slide_nodes_size();
   info.max_marker_distance_mm = b.build().max_marker_distance_m() * 1e3;
   for (const auto& muscle : b.muscles()) info.tets_per_muscle[muscle.name()] = 0;
   info.quality_bound = b.build().quality();
@@ -102,6 +103,7 @@ std::string BundleInfoJson(const BundleInfo& info, const std::string& sha256) {
       {"cavity_triangles", info.cavity_triangles},
       {"fixed_nodes", info.fixed_nodes},
       {"jaw_nodes", info.jaw_nodes},
+      {"slide_nodes", info.slide_nodes},
       {"free_nodes", info.free_nodes},
       {"nonpositive_tets", info.nonpositive_tets},
       {"min_dihedral_deg", info.min_dihedral_deg},

@@ -131,6 +131,8 @@ const char* RegionName(Region region) {
     case Region::kBoneFixed: return "bone_fixed";
     case Region::kBoneJaw: return "bone_jaw";
     case Region::kCavity: return "cavity";
+    case Region::kSlideFixed: return "slide_fixed";
+    case Region::kSlideJaw: return "slide_jaw";
   }
   return "?";
 }
@@ -164,7 +166,7 @@ TriangleSurface ReadObj(const std::string& path, const std::string& name, bool r
       have_group = ParseRegion(group_name, &group);
       if (regions && !have_group)
         Fail(where + ": unknown region group '" + group_name +
-             "' (expected skin, bone_fixed, bone_jaw or cavity)");
+             "' (expected skin, bone_fixed, bone_jaw, cavity, slide_fixed or slide_jaw)");
     } else if (tag == "f") {
       std::vector<int> corners;
       std::string token;
@@ -182,7 +184,7 @@ TriangleSurface ReadObj(const std::string& path, const std::string& name, bool r
       if (corners.size() < 3) Fail(where + ": a face needs at least 3 vertices");
       if (regions && !have_group)
         Fail(where + ": face outside any region group (put it under g skin, g bone_fixed, "
-                     "g bone_jaw or g cavity)");
+                     "g bone_jaw, g cavity, g slide_fixed or g slide_jaw)");
       for (size_t k = 1; k + 1 < corners.size(); ++k) {
         triangles.emplace_back(corners[0], corners[k], corners[k + 1]);
         if (regions) face_regions.push_back(group);

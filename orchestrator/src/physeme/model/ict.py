@@ -22,13 +22,16 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   lips the slit opens by ``mouth_opening_mm`` into the mouth. (The socket's own
   surface is not meshed: the flesh ends at the lips' back, as in the generated face.)
   Unlike the generated face, the lips' backs over the incisors and canines rest on
-  the teeth: held by the maxilla (upper lip) and the mandible (lower lip), all but
-  ``lip_backing_from_slit_mm`` along the slit and the corners beyond
-  ``lip_backing_half_width_mm`` (the inverse has no lip–teeth contact, so the
-  lips are attached where they would lean on the teeth);
+  the teeth: they slide on the maxilla (upper lip) and the mandible (lower lip)
+  (``slide_fixed``/``slide_jaw``: free along the teeth, neither into them nor away),
+  all but ``lip_backing_from_slit_mm`` along the slit and the corners beyond
+  ``lip_backing_half_width_mm`` (the inverse has no lip–teeth contact, so the lips
+  follow the teeth where they would lean on them);
 * **jaw interface**: the inner surface of the lower face (below the occlusal level,
   outside the lips and outside a free band between the jaws at the sides, which here
-  reaches down over the mandible's body, ``jaw_free_below_mm``) is ``bone_jaw``;
+  reaches down over the mandible's body, ``jaw_free_below_mm``) is ``bone_jaw``,
+  except beside that band, where the flesh slides over the mandible's body and the
+  masseter (``slide_jaw``, :attr:`IctOptions.sliding`);
   above it ``bone_fixed`` (the generated face's rule); the cut rim is free along that
   band except in front of the ear above the occlusal level (``rim_held_above_mm``),
   where the parotid fascia holds it. The hinge is the ICT rig's:
@@ -533,9 +536,10 @@ class IctOptions:
     Tuned on the ICT expression shapes (see the project's notes): the template's
     muscles at 4× the generated face's peak stress (at 1× the smile's and the
     pucker's muscles saturate), the skin over the mandible's body free down to
-    template y = −28 (it slides over the buccal fat and platysma in the smile), the
-    lips' backs held by the teeth (without it the lips sink into the mouth when the
-    corners are pulled and bulge back when the orbicularis squeezes them), the
+    template y = −28 (it slides over the buccal fat and platysma in the smile) and
+    sliding over the mandible below it, the lips' backs sliding on the teeth (free,
+    they sink into the mouth when the corners are pulled and bulge back when the
+    orbicularis squeezes them; held, they cannot follow the corners), the
     tissue nearly incompressible (κ ≈ 400 μ10, Poisson's ratio ≈ 0.496, soft tissue's
     measured range: a squeezed lip bulges out instead of losing volume; κ ≈ 40 μ10
     explained 0.015–0.045 less of the pucker, smile and stretch, ≈ 1200 μ10 no more),
@@ -547,7 +551,9 @@ class IctOptions:
     above template y = 10, the rim beyond |x| = 50) explained less of the smile and
     the stretch (the lips' backs: of the pucker too); softer tissue or stronger muscles
     did not help either (the saturated muscles are limited by where the flesh can go,
-    not by their force)."""
+    not by their force; with the backs sliding, 3× the orbicularis' stress explained
+    0.03 more of the pucker, still saturated). Letting the sliding lips leave the
+    teeth (a one-sided support) explained under 0.01 more of any shape."""
 
     #: Skin spacing at the lips and far from the mouth (it grows linearly between).
     lip_spacing_mm: float = 5.0
@@ -581,6 +587,18 @@ class IctOptions:
     lip_backing_half_width_mm: float = 20.0
     #: ... except within this distance (template y) of the slit.
     lip_backing_from_slit_mm: float = 4.0
+    #: Zones of the inner surface where the flesh slides on the bone (neither into
+    #: it nor away from it) instead of being held or free: "lip_backs" (the backs
+    #: over the teeth, lip_backing_*), "jaw_body" (the mandible's body and the
+    #: masseter below the free band), "cheek_band" (the free band between the jaws),
+    #: "cheek_upper" (the maxilla and the zygoma above the band, up to
+    #: cheek_slides_below_mm). Measured at 27k tets (explained on mouthSmile_L,
+    #: mouthStretch_L, mouthPucker, jawOpen): held backs 0.632 0.54 0.47 0.858;
+    #: "lip_backs" 0.654 0.551 0.470 0.851; + "jaw_body" (the default) 0.651 0.603
+    #: 0.447 0.859; + "cheek_band" instead 0.636 0.547 0.448 0.826 (the cheek between
+    #: the jaws bulges and hollows); + "cheek_upper" instead 0.635 0.584 0.484 0.846.
+    sliding: tuple[str, ...] = ("lip_backs", "jaw_body")
+    cheek_slides_below_mm: float = 40.0
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
     #: Further factors on muscle_stress_scale for muscles whose name starts with a key
@@ -1017,6 +1035,22 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
     )
     inner_regions[backed & (y_c > 0.0)] = REGIONS.index("bone_fixed")
     inner_regions[backed & (y_c < 0.0)] = REGIONS.index("bone_jaw")
+    # Where the flesh slides on the bone instead of being held by it or free.
+    on_skull = y_c > OCCLUSAL_Y
+    zones = {
+        "lip_backs": backed,
+        "cheek_band": sliding,
+        "jaw_body": (np.abs(x_c) > 30.0) & (y_c <= options.jaw_free_below_mm),
+        "cheek_upper": (np.abs(x_c) > 30.0)
+        & (y_c >= options.cheek_free_above_mm)
+        & (y_c < options.cheek_slides_below_mm),
+    }
+    for zone in options.sliding:
+        if zone not in zones:
+            raise IctError(f"no sliding zone {zone!r} (known: {', '.join(zones)})")
+        where = zones[zone]
+        inner_regions[where & on_skull] = REGIONS.index("slide_fixed")
+        inner_regions[where & ~on_skull] = REGIONS.index("slide_jaw")
     wall_faces: list[tuple[int, int, int]] = []
     wall_regions: list[int] = []
     for k in (rim, mouth):

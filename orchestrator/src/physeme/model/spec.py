@@ -21,8 +21,20 @@ import numpy.typing as npt
 from pydantic import BaseModel, Field
 
 Vec3 = tuple[float, float, float]
-Region = Literal["skin", "bone_fixed", "bone_jaw", "cavity"]
-REGIONS: tuple[Region, ...] = ("skin", "bone_fixed", "bone_jaw", "cavity")
+Region = Literal["skin", "bone_fixed", "bone_jaw", "cavity", "slide_fixed", "slide_jaw"]
+#: Regions of the flesh's surface, in the builder's codes: skin; held by the skull
+#: (bone_fixed) or the mandible (bone_jaw); free (cavity); sliding on the skull
+#: (slide_fixed) or the mandible (slide_jaw): the flesh moves along the bone there,
+#: neither into it nor away from it (the lips over the teeth, the cheek over the
+#: masseter).
+REGIONS: tuple[Region, ...] = (
+    "skin",
+    "bone_fixed",
+    "bone_jaw",
+    "cavity",
+    "slide_fixed",
+    "slide_jaw",
+)
 
 
 class Material(BaseModel):

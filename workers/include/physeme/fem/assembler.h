@@ -1,8 +1,10 @@
 // Assembly of the flesh's total energy E(x, a), internal forces f = −∂E/∂x_F
 // and stiffness K_FF = ∂²E/∂x_F² over the free degrees of freedom.
 //
-// E(x, a) = Σ_tets V_t [W_MR(F_t; region) + W_fiber(F_t; a_{muscle(t)})]
-// (material/mooney_rivlin.h, material/fiber.h). Positions x are #nodes × 3
+// E(x, a) = Σ_tets V_t [W_MR(F_t; region) + W_fiber(F_t; a_{muscle(t)})] + E_s
+// (material/mooney_rivlin.h, material/fiber.h; E_s the sliding supports of
+// fem/sliding.h, whose mandible-carried planes take their pose from the jaw
+// nodes of x, so x must hold them as ApplyJaw placed them). Positions x are #nodes × 3
 // (metres, mesh::NodeMatrix); fixed and jaw-driven nodes take whatever x
 // holds (use ApplyJaw to place the jaw nodes for θ). Activations a: one per
 // muscle (#muscles), dimensionless, normally in [0, 1].
@@ -30,10 +32,12 @@
 
 #include <Eigen/Core>
 #include <Eigen/SparseCore>
+#include <array>
 #include <string>
 #include <vector>
 
 #include "physeme/fem/jaw.h"
+#include "physeme/fem/sliding.h"
 #include "physeme/material/fiber.h"
 #include "physeme/material/kernel.h"
 #include "physeme/material/mooney_rivlin.h"
@@ -65,12 +69,15 @@ struct AssemblySummary {
 
 class Assembler {
  public:
-  // Throws std::invalid_argument if materials or jaw are invalid or do not
-  // cover the mesh's material/muscle ids.
-  Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw = {});
+  // Throws std::invalid_argument if materials, jaw or sliding are invalid, do
+  // not cover the mesh's material/muscle ids, or a sliding node is not free
+  // (or slides on a mandible with fewer than three non-collinear jaw nodes).
+  Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw = {},
+            SlidingSupport sliding = {});
 
   const mesh::TetMesh& mesh() const { return mesh_; }
   const JawFrame& jaw() const { return jaw_; }
+  const SlidingSupport& sliding() const { return sliding_; }
   int num_free_dofs() const { return 3 * static_cast<int>(mesh_.free_nodes().size()); }
   int num_muscles() const { return mesh_.num_muscles(); }
   // Free index of each node (−1 for fixed and jaw nodes); dofs are 3·index + c.
@@ -141,9 +148,29 @@ class Assembler {
                                const Eigen::Vector3d* theta, Eigen::MatrixXd* unit_forces,
                                Eigen::MatrixXd* jaw_forces) const;
 
+  // The mandible's pose read off the jaw nodes of x (identity without
+  // mandible-carried sliding nodes): exact for x placed by ApplyJaw.
+  Eigen::Isometry3d JawPoseOf(const mesh::NodeMatrix& x) const;
+  // Adds the sliding supports' energy (returned; |energy| to *magnitude),
+  // forces and stiffness (either may be null).
+  double AddSliding(const mesh::NodeMatrix& x, Eigen::VectorXd* forces,
+                    StiffnessMatrix* stiffness, double* magnitude) const;
+  // Adds the sliding supports' ∂f/∂θ to *jaw_forces (#free dofs × 3).
+  void AddSlidingJawForces(const mesh::NodeMatrix& x, const Eigen::Vector3d& theta,
+                           Eigen::MatrixXd* jaw_forces) const;
+
   const mesh::TetMesh& mesh_;
   Materials materials_;
   JawFrame jaw_;
+  SlidingSupport sliding_;
+  // Per sliding node: its free index, and the value indices of its diagonal
+  // block's upper triangle in K_FF ((0,0) (0,1) (1,1) (0,2) (1,2) (2,2)).
+  std::vector<int> slide_free_;
+  std::vector<std::array<int, 6>> slide_block_;
+  // Three jaw nodes spanning the mandible and the inverse of their rest frame
+  // [b − a, c − a, (b − a) × (c − a)] (for JawPoseOf).
+  std::array<int, 3> jaw_reference_{-1, -1, -1};
+  Eigen::Matrix3d jaw_reference_frame_inverse_ = Eigen::Matrix3d::Identity();
   std::vector<int> free_index_;
   std::vector<std::vector<int>> colors_;  // Tets of each color.
   StiffnessMatrix pattern_;

@@ -37,10 +37,10 @@ struct JawLimits {
 
 class FaceModel {
  public:
-  // Throws std::invalid_argument when materials, jaw or limits are invalid or
-  // a marker does not fit the mesh.
+  // Throws std::invalid_argument when materials, jaw, limits or sliding are
+  // invalid or a marker does not fit the mesh.
   FaceModel(mesh::TetMesh mesh, fem::Materials materials, fem::JawFrame jaw, JawLimits limits,
-            std::vector<markers::EmbeddedMarker> markers);
+            std::vector<markers::EmbeddedMarker> markers, fem::SlidingSupport sliding = {});
 
   // From a model bundle (model/bundle.h; validated again here): materials and
   // muscle σmax, jaw frame (condyle distance = |left − right condyle|), jaw

@@ -62,9 +62,18 @@ namespace physeme::model {
 
 // Region of a boundary face of the flesh surface (stable codes: TetGen facet
 // marker = code + 1).
-enum class Region : int { kSkin = 0, kBoneFixed = 1, kBoneJaw = 2, kCavity = 3 };
-inline constexpr int kNumRegions = 4;
-// "skin", "bone_fixed", "bone_jaw", "cavity".
+// bone_*: the flesh is held by the skull (fixed) or the mandible (jaw);
+// slide_*: it slides on that bone (sliding nodes, fem/sliding.h); cavity: free.
+enum class Region : int {
+  kSkin = 0,
+  kBoneFixed = 1,
+  kBoneJaw = 2,
+  kCavity = 3,
+  kSlideFixed = 4,
+  kSlideJaw = 5
+};
+inline constexpr int kNumRegions = 6;
+// "skin", "bone_fixed", "bone_jaw", "cavity", "slide_fixed", "slide_jaw".
 const char* RegionName(Region region);
 
 // A triangle surface read from OBJ, millimetres.

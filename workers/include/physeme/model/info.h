@@ -23,6 +23,7 @@ struct BundleInfo {
   int fixed_nodes = 0;
   int jaw_nodes = 0;
   int free_nodes = 0;
+  int slide_nodes = 0;             // Free nodes that slide on a bone (of free_nodes).
   int nonpositive_tets = 0;        // Tets with signed volume ≤ 0.
   double min_dihedral_deg = 0;
   double max_dihedral_deg = 0;
