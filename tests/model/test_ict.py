@@ -20,6 +20,8 @@ from physeme.model.ict import (
     ICT_MUSCLES,
     LANDMARK_VERTICES,
     IctError,
+    IctOptions,
+    build_ict_face,
     ict_muscles,
     import_ict,
     marker_name,
@@ -40,18 +42,20 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.25]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.24]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw 6 of the "
     "target's ~20 mm at the chin, the saturated orbicularis unable to close the lips over "
-    "more [0.32]",
+    "more [0.34]",
     "mouthPucker": "the lips come forward 2-4 mm of the target's 8-10 with the orbicularis "
-    "saturated; the lips' backs sliding on the teeth (or free to leave them: +0.005) do not "
-    "change it, 3x the orbicularis' stress adds 0.03 [0.45]",
+    "saturated: the ring, tightening around the dental arch, draws the upper lip's centre "
+    "back (0.7 mm at full activation alone), and the protrusion comes only from the "
+    "squeezed lips bulging; sliding backs (or backs free to leave the teeth: +0.005) and "
+    "3x the orbicularis' stress (+0.03) do not change that [0.47]",
     "mouthSmile_L": "the corner moves out 11 mm and back 6 where the target moves out 7 "
     "and back 9 (along the dental arch), and the cheek beside the cut rim rises 4-5 mm "
     "in the target, 1-3 in the fit [0.65]",
-    "mouthStretch_L": "the corner moves back 4 of the target's 6-7 mm (the arch again) "
-    "and the lower cheek beside it lags [0.60]",
+    "mouthStretch_L": "the corner moves back 4-5 of the target's 6-7 mm (the arch again) "
+    "and the lower cheek beside it sinks 2 mm where the target's stays [0.55]",
 }
 
 
@@ -156,11 +160,6 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         assert (nodes_mm[slide[behind], 2] < labrale[2] - 15.0).all()
         assert (normals[behind, 2] < -0.5).all()
         assert not (near & ~bone).any()  # each lip on its own jaw
-    # Below the free band between the jaws the flesh slides over the mandible's body,
-    # on both sides (the inner surface there lies 25-40 mm from the midline).
-    for side in (-1.0, 1.0):
-        body = (side * nodes_mm[slide, 0] > 25.0) & on_jaw
-        assert body.sum() >= 10, (side, int(body.sum()))
     # In front of the ears, beside the mouth, the cut rim is held by the skull (the
     # parotid fascia anchors the risorius and the cheek's fascia); below the occlusal
     # level it stays free, so the maxilla's and the mandible's nodes never meet there.
@@ -292,7 +291,9 @@ def test_combined_target_adds_the_displacements_of_the_added_shapes(
         combined_target_mm(ict_dir / "jawOpen.obj", [alone])
 
 
-def test_bad_inputs_are_clear_errors(imported: Path, tmp_path: Path) -> None:
+def test_bad_inputs_are_clear_errors(
+    imported: Path, ict_dir: Path, tmp_path: Path
+) -> None:
     with pytest.raises(IctError, match="not named ict_"):
         marker_vertex_ids(["m001"])
     small = tmp_path / "small.obj"
@@ -305,6 +306,9 @@ def test_bad_inputs_are_clear_errors(imported: Path, tmp_path: Path) -> None:
         fit_shape(imported, tmp_path / "missing.obj")
     with pytest.raises(IctError, match="no ICT muscle 'buccinator'"):
         ict_muscles(lambda x, y, d: (x, y, d), ["buccinator"])
+    with pytest.raises(IctError, match="no sliding zone 'lips' \\(known: lip_backs, "):
+        build_ict_face(ict_dir, tmp_path / "spec", IctOptions(sliding=("lips",)))
+    assert not (tmp_path / "spec").exists()
 
 
 def test_a_fit_must_end_at_its_target(imported: Path, ict_dir: Path) -> None:

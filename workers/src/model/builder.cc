@@ -502,10 +502,14 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     }
   std::vector<char> fixed(num_nodes, 0), jaw(num_nodes, 0);
   // Sliding faces: per node and bone (0 skull, 1 mandible), the area-weighted
-  // normal sum (|Σ| = 2 × area: cross products) and a third of the faces' area.
+  // normal sum and a third of the faces' area; and a third of the area of all
+  // its boundary faces, which is what the node's support carries (a node on the
+  // edge of a sliding zone has only a sliver of sliding area but the flesh of
+  // all its faces presses on it).
   std::vector<std::array<Eigen::Vector3d, 2>> slide_normal(
       num_nodes, {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()});
   std::vector<std::array<double, 2>> slide_area(num_nodes, {0.0, 0.0});
+  std::vector<double> boundary_area(num_nodes, 0.0);
   auto add_sliding = [&](const std::array<int, 3>& tri, int bone) {
     const Eigen::Vector3d a = tg.nodes[tri[0]], b = tg.nodes[tri[1]], c = tg.nodes[tri[2]];
     const Eigen::Vector3d cross = (b - a).cross(c - a);  // Outward: into the bone.
@@ -516,6 +520,11 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
   };
   for (const auto& [key, value] : open) {
     if (value.second != 1) continue;
+    {
+      const auto& t = value.first;
+      const Eigen::Vector3d a = tg.nodes[t[0]], b = tg.nodes[t[1]], c = tg.nodes[t[2]];
+      for (int n : t) boundary_area[n] += (b - a).cross(c - a).norm() / 6.0;
+    }
     auto region = tg.face_region.find(key);
     if (region == tg.face_region.end())
       throw std::runtime_error("TetGen left a boundary face without its region marker");
@@ -553,7 +562,7 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     const Eigen::Vector3d normal = slide_normal[n][bone].normalized();
     bundle.add_slide_nodes(n);
     for (int c = 0; c < 3; ++c) bundle.add_slide_normals(normal[c]);
-    bundle.add_slide_areas_m2(slide_area[n][bone] * kMetresPerMm * kMetresPerMm);
+    bundle.add_slide_areas_m2(boundary_area[n] * kMetresPerMm * kMetresPerMm);
     bundle.add_slide_on_jaw(bone == 1);
   }
 

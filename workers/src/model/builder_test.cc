@@ -511,9 +511,10 @@ TEST(ModelBuilder, SlidingRegionsGiveFreeNodesThatStayOnTheBone) {
     EXPECT_FALSE(b.slide_on_jaw(i));
     area += b.slide_areas_m2(i);
   }
-  // The back above the slot is 80 × 32 mm; the nodes on its lower edge are the jaw's.
-  EXPECT_LT(area, 80e-3 * 32e-3 * (1 + 1e-9));
+  // The back above the slot is 80 × 32 mm; the nodes on its lower edge are the
+  // jaw's, and those on its other edges carry a share of the sides and the top.
   EXPECT_GT(area, 0.9 * 80e-3 * 32e-3);
+  EXPECT_LT(area, 1.3 * 80e-3 * 32e-3) << area;
 
   const inverse::FaceModel model = inverse::FaceModel::FromBundle(b);
   solve::QuasistaticSolver solver(model.assembler());

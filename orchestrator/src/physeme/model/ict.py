@@ -29,9 +29,8 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   follow the teeth where they would lean on them);
 * **jaw interface**: the inner surface of the lower face (below the occlusal level,
   outside the lips and outside a free band between the jaws at the sides, which here
-  reaches down over the mandible's body, ``jaw_free_below_mm``) is ``bone_jaw``,
-  except beside that band, where the flesh slides over the mandible's body and the
-  masseter (``slide_jaw``, :attr:`IctOptions.sliding`);
+  reaches down over the mandible's body, ``jaw_free_below_mm``) is ``bone_jaw``
+  (or, with ``IctOptions.sliding``'s "jaw_body", ``slide_jaw`` beside that band);
   above it ``bone_fixed`` (the generated face's rule); the cut rim is free along that
   band except in front of the ear above the occlusal level (``rim_held_above_mm``),
   where the parotid fascia holds it. The hinge is the ICT rig's:
@@ -529,6 +528,10 @@ def coarsen(
 # --- the import ------------------------------------------------------------------------
 
 
+#: Zones of the inner surface that IctOptions.sliding can make slide on the bone.
+SLIDING_ZONES = ("lip_backs", "jaw_body", "cheek_band", "cheek_upper")
+
+
 @dataclass(frozen=True)
 class IctOptions:
     """Settings of the import (lengths in mm). Defaults: a model of ~26–30k tets.
@@ -536,8 +539,8 @@ class IctOptions:
     Tuned on the ICT expression shapes (see the project's notes): the template's
     muscles at 4× the generated face's peak stress (at 1× the smile's and the
     pucker's muscles saturate), the skin over the mandible's body free down to
-    template y = −28 (it slides over the buccal fat and platysma in the smile) and
-    sliding over the mandible below it, the lips' backs sliding on the teeth (free,
+    template y = −28 (it slides over the buccal fat and platysma in the smile), the
+    lips' backs sliding on the teeth (free,
     they sink into the mouth when the corners are pulled and bulge back when the
     orbicularis squeezes them; held, they cannot follow the corners), the
     tissue nearly incompressible (κ ≈ 400 μ10, Poisson's ratio ≈ 0.496, soft tissue's
@@ -592,12 +595,16 @@ class IctOptions:
     #: over the teeth, lip_backing_*), "jaw_body" (the mandible's body and the
     #: masseter below the free band), "cheek_band" (the free band between the jaws),
     #: "cheek_upper" (the maxilla and the zygoma above the band, up to
-    #: cheek_slides_below_mm). Measured at 27k tets (explained on mouthSmile_L,
-    #: mouthStretch_L, mouthPucker, jawOpen): held backs 0.632 0.54 0.47 0.858;
-    #: "lip_backs" 0.654 0.551 0.470 0.851; + "jaw_body" (the default) 0.651 0.603
-    #: 0.447 0.859; + "cheek_band" instead 0.636 0.547 0.448 0.826 (the cheek between
-    #: the jaws bulges and hollows); + "cheek_upper" instead 0.635 0.584 0.484 0.846.
-    sliding: tuple[str, ...] = ("lip_backs", "jaw_body")
+    #: cheek_slides_below_mm). Measured at 27k tets, explained on the shapes the
+    #: issue names (mouthSmile_L, mouthStretch_L, mouthPucker, jawOpen) | the mean
+    #: over six others (cheekPuff_L, mouthFrown_L, mouthLowerDown_L, mouthPress_L,
+    #: mouthUpperUp_L, jawLeft): held backs 0.632 0.54 0.47 0.858 | 0.525;
+    #: "lip_backs" (the default) 0.654 0.550 0.472 0.854 | 0.528; + "jaw_body" 0.651
+    #: 0.603 0.447 0.859 | 0.515 (the stretch's lower cheek follows the corner, the
+    #: others lose); + "cheek_band" 0.636 0.547 0.448 0.826 (the cheek between the
+    #: jaws bulges and hollows); + "cheek_upper" 0.635 0.584 0.484 0.846; the cut
+    #: rim's held walls sliding too: smile 0.595, stretch 0.509.
+    sliding: tuple[str, ...] = ("lip_backs",)
     cheek_slides_below_mm: float = 40.0
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
@@ -886,6 +893,9 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         IctError: the folder lacks the neutral mesh or it is not ICT-FaceKit topology.
     """
     options = options or IctOptions()
+    unknown = [zone for zone in options.sliding if zone not in SLIDING_ZONES]
+    if unknown:
+        raise IctError(f"no sliding zone {unknown[0]!r} (known: {', '.join(SLIDING_ZONES)})")
     mesh_path = ict_dir / NEUTRAL_MESH
     if not mesh_path.is_file():
         raise IctError(f"{ict_dir}: no {NEUTRAL_MESH} (not an ICT-FaceKit folder)")
@@ -1046,8 +1056,6 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         & (y_c < options.cheek_slides_below_mm),
     }
     for zone in options.sliding:
-        if zone not in zones:
-            raise IctError(f"no sliding zone {zone!r} (known: {', '.join(zones)})")
         where = zones[zone]
         inner_regions[where & on_skull] = REGIONS.index("slide_fixed")
         inner_regions[where & ~on_skull] = REGIONS.index("slide_jaw")

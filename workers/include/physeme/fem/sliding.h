@@ -33,7 +33,7 @@ namespace physeme::fem {
 struct SlidingSupport {
   std::vector<int> nodes;                             // Sorted, no repeats, free nodes.
   Eigen::Matrix<double, Eigen::Dynamic, 3> normals;   // #nodes × 3, unit, into the bone.
-  Eigen::VectorXd areas;                              // #nodes, m² (the node's share).
+  Eigen::VectorXd areas;                              // #nodes, m² (the node's share of the surface).
   std::vector<char> on_jaw;                           // #nodes; 1: the mandible's plane.
   // Normal force per area per metre of gap, Pa/m. The default keeps the gap
   // under 1 μm at the pressures muscles produce (≲ 10 kPa).
