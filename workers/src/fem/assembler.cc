@@ -531,12 +531,14 @@ double Assembler::AddSliding(const mesh::NodeMatrix& x, Eigen::VectorXd* forces,
 
 void Assembler::AddSlidingJawForces(const mesh::NodeMatrix& x, const Eigen::Vector3d& theta,
                                     Eigen::MatrixXd* jaw_forces) const {
+  if (sliding_.empty()) return;
+  const Eigen::Isometry3d pose = JawTransform(jaw_, theta);
   for (size_t i = 0; i < sliding_.nodes.size(); ++i) {
     if (sliding_.on_jaw[i] == 0) continue;
     const int n = sliding_.nodes[i];
     jaw_forces->block<3, 3>(3 * slide_free_[i], 0) += SlidingJawForceSensitivity(
         sliding_, static_cast<int>(i), x.row(n).transpose(),
-        mesh_.rest_positions().row(n).transpose(), jaw_, theta);
+        mesh_.rest_positions().row(n).transpose(), jaw_, theta, pose);
   }
 }
 

@@ -47,12 +47,12 @@ SlidingNodeTerm SlidingTerm(const SlidingSupport& support, int i, const Eigen::V
 Eigen::Matrix3d SlidingJawForceSensitivity(const SlidingSupport& support, int i,
                                            const Eigen::Vector3d& x_i,
                                            const Eigen::Vector3d& rest_i, const JawFrame& jaw,
-                                           const Eigen::Vector3d& theta) {
+                                           const Eigen::Vector3d& theta,
+                                           const Eigen::Isometry3d& jaw_pose) {
   if (support.on_jaw[i] == 0) return Eigen::Matrix3d::Zero();
   const Eigen::Vector3d n0 = support.normals.row(i).transpose();
-  const Eigen::Isometry3d pose = JawTransform(jaw, theta);
-  const Eigen::Vector3d n = pose.linear() * n0;
-  const Eigen::Vector3d d = x_i - pose * rest_i;
+  const Eigen::Vector3d n = jaw_pose.linear() * n0;
+  const Eigen::Vector3d d = x_i - jaw_pose * rest_i;
   const double k = support.stiffness * support.areas(i);
   const double gap = n.dot(d);
   // The plane point moves as a jaw point; the normal as the difference of two

@@ -6,13 +6,13 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
-#include <set>
 #include <sstream>
 #include <stdexcept>
 #include <vector>
@@ -207,11 +207,13 @@ void ValidateBundle(const v1::ModelBundle& b) {
   c.Size(b.slide_areas_m2(), b.slide_nodes_size(), "slide_areas_m2");
   c.Size(b.slide_on_jaw(), b.slide_nodes_size(), "slide_on_jaw");
   {
-    const std::set<int> held(b.fixed_nodes().begin(), b.fixed_nodes().end());
-    const std::set<int> jaw(b.jaw_nodes().begin(), b.jaw_nodes().end());
+    // fixed_nodes and jaw_nodes were checked sorted above.
+    auto in = [](const google::protobuf::RepeatedField<int32_t>& sorted, int node) {
+      return std::binary_search(sorted.begin(), sorted.end(), node);
+    };
     for (int i = 0; i < b.slide_nodes_size(); ++i) {
       const std::string field = "slide_nodes[" + std::to_string(i) + "]";
-      if (held.count(b.slide_nodes(i)) || jaw.count(b.slide_nodes(i)))
+      if (in(b.fixed_nodes(), b.slide_nodes(i)) || in(b.jaw_nodes(), b.slide_nodes(i)))
         c.Fail(field, "node " + std::to_string(b.slide_nodes(i)) +
                           " is also fixed or jaw-driven (a sliding node is free)");
       const double nx = b.slide_normals(3 * i), ny = b.slide_normals(3 * i + 1),

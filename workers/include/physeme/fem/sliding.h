@@ -16,9 +16,9 @@
 // gap stays micrometres (stiffness 1e10 Pa/m: 1 μm per 10 kPa of pressure),
 // and the term is quadratic in x, so it never spoils Newton's convergence.
 //
-// SlidingTerms evaluates E_s, its forces on the free nodes, the 3×3 Hessian
-// blocks (k n nᵀ) and ∂f/∂θ for given plane poses; the Assembler adds them to
-// the flesh's. Pure functions; thread-safe.
+// SlidingTerm evaluates one node's energy, force and 3×3 Hessian block (k n nᵀ)
+// and SlidingJawForceSensitivity its ∂f/∂θ, for a given pose of the mandible;
+// the Assembler adds them to the flesh's. Pure functions; thread-safe.
 #pragma once
 
 #include <Eigen/Core>
@@ -57,10 +57,12 @@ SlidingNodeTerm SlidingTerm(const SlidingSupport& support, int i, const Eigen::V
                             const Eigen::Vector3d& rest_i, const Eigen::Isometry3d& jaw_pose);
 
 // ∂f_i/∂θ (3 × 3) of a mandible-carried node i at x_i: the plane moves with
-// θ while x_i stays (zero for the skull's nodes).
+// θ while x_i stays (zero for the skull's nodes). `jaw_pose` is
+// JawTransform(jaw, theta), computed once by the caller for all nodes.
 Eigen::Matrix3d SlidingJawForceSensitivity(const SlidingSupport& support, int i,
                                            const Eigen::Vector3d& x_i,
                                            const Eigen::Vector3d& rest_i, const JawFrame& jaw,
-                                           const Eigen::Vector3d& theta);
+                                           const Eigen::Vector3d& theta,
+                                           const Eigen::Isometry3d& jaw_pose);
 
 }  // namespace physeme::fem
