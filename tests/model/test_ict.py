@@ -18,6 +18,7 @@ from physeme.model.generate import muscles as template_muscles
 from physeme.model.ict import (
     FACE_VERTICES,
     ICT_MUSCLES,
+    INTRAORAL_PRESSURE,
     LANDMARK_VERTICES,
     IctError,
     IctOptions,
@@ -42,20 +43,21 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.24]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.25]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw 6 of the "
     "target's ~20 mm at the chin, the saturated orbicularis unable to close the lips over "
-    "more [0.34]",
-    "mouthPucker": "the lips come forward 2-4 mm of the target's 8-10 with the orbicularis "
-    "saturated: the ring, tightening around the dental arch, draws the upper lip's centre "
-    "back (0.7 mm at full activation alone), and the protrusion comes only from the "
-    "squeezed lips bulging; sliding backs (or backs free to leave the teeth: +0.005) and "
-    "3x the orbicularis' stress (+0.03) do not change that [0.47]",
+    "more [0.33]",
+    "mouthPucker": "the lips come forward a fraction of the target's 8-10 mm with the "
+    "orbicularis saturated: the ring, tightening around the dental arch, draws the upper "
+    "lip's centre back, and the protrusion comes only from the squeezed lips bulging and "
+    "leaving the teeth (one-sided supports: +0.03; 3x the orbicularis' stress: +0.03) "
+    "[0.50]",
     "mouthSmile_L": "the corner moves out 11 mm and back 6 where the target moves out 7 "
-    "and back 9 (along the dental arch), and the cheek beside the cut rim rises 4-5 mm "
-    "in the target, 1-3 in the fit [0.65]",
+    "and back 9 (along the dental arch; supports that follow the arch's curvature do not "
+    "change that), and the cheek beside the cut rim rises 4-5 mm in the target, 1-3 in "
+    "the fit [0.63]",
     "mouthStretch_L": "the corner moves back 4-5 of the target's 6-7 mm (the arch again) "
-    "and the lower cheek beside it sinks 2 mm where the target's stays [0.55]",
+    "and the lower cheek beside it sinks 2 mm where the target's stays [0.56]",
 }
 
 
@@ -122,13 +124,16 @@ def test_import_writes_a_valid_model_on_ict_vertices(
 
     model = read_bundle(imported)
     assert 0.5 * TETS < len(model.tets) < 3 * TETS
-    # The template's 39 muscles, then the ICT face's own (both sides), each with tets.
+    # The template's 39 muscles, then the ICT face's own (both sides), each with tets,
+    # and last the intraoral pressure (no tets: it pushes on the mouth's free surface).
     extra = [f"{name}_{side}" for name in ICT_MUSCLES for side in "lr"]
-    assert model.muscle_names == [m.name for m in template_muscles()] + extra
+    fibre_muscles = [m.name for m in template_muscles()] + extra
+    assert model.muscle_names == fibre_muscles + [INTRAORAL_PRESSURE]
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
     )
-    assert counts.min() >= 10, dict(zip(model.muscle_names, counts, strict=True))
+    assert counts[:-1].min() >= 10, dict(zip(model.muscle_names, counts, strict=True))
+    assert counts[-1] == 0
     # Markers: at ICT vertices, named by their ids, exactly at the neutral vertex.
     marker_ids = marker_vertex_ids(model.marker_names)
     assert len(marker_ids) >= 150
@@ -177,6 +182,47 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     assert loaded.tets == len(model.tets) and loaded.markers == len(model.marker_names)
 
 
+def test_intraoral_pressure_puffs_the_cheeks_and_lips(
+    imported: Path, ict_dir: Path
+) -> None:
+    """The pressure actuator alone (activation 1, IctOptions.intraoral_pressure_pa)
+    pushes the cheeks beside the mouth forward, as much on both sides, and the
+    forehead hardly."""
+    model = read_bundle(imported)
+    activations = np.zeros(len(model.muscle_names))
+    activations[model.muscle_names.index(INTRAORAL_PRESSURE)] = 1.0
+    request = pb.Forward(
+        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=[0.0, 0.0, 0.0])]
+    )
+    with WorkerProcess() as worker:
+        worker.request(pb.LoadModel(path=str(imported)))
+        replies = list(
+            worker.stream(request, is_last=lambda r: r.HasField("forward_done"))
+        )
+    assert not replies[-1].forward_done.failed_frames
+    fitted = np.frombuffer(
+        replies[0].forward_frame.marker_positions, dtype="<f8"
+    ).reshape(-1, 3)
+    rest_mm = model.marker_positions_m() * 1e3
+    moved_mm = fitted * 1e3 - rest_mm
+    stomion = read_obj_vertices(ict_dir / "generic_neutral_mesh.obj")[
+        LANDMARK_VERTICES[62]
+    ]
+    x_mm, y_mm = rest_mm[:, 0] - stomion[0], rest_mm[:, 1] - stomion[1]
+    around_mouth = (np.abs(x_mm) < 45.0) & (np.abs(y_mm) < 25.0)
+    puffs = []
+    for side in (1.0, -1.0):
+        cheek = around_mouth & (side * x_mm > 15.0)
+        assert cheek.sum() >= 5, int(cheek.sum())
+        puffs.append(float(np.median(moved_mm[cheek, 2])))
+    assert min(puffs) > 0.5, puffs
+    assert abs(puffs[0] - puffs[1]) < 0.25 * max(puffs), puffs  # The face is symmetric.
+    # The forehead, far from the mouth, follows only a little.
+    forehead = y_mm > 70.0
+    assert forehead.sum() >= 10
+    assert np.abs(moved_mm[forehead]).max() < 0.2 * min(puffs), puffs
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
 def test_fit_recovers_a_shape_the_model_made(
@@ -209,19 +255,31 @@ def test_fit_recovers_a_shape_the_model_made(
     fit = fit_shape(imported, target)
     assert fit.displacement_rms_mm > 1.0
     assert fit.rms_mm < 0.1 * fit.displacement_rms_mm and fit.explained > 0.9
-    # The upper lip's back slides along the maxilla (the skull does not move) and
-    # stays on it: its displacement is tangential to the bone.
+    # The flesh on the skull's supports (the upper lip's back, the maxilla above the
+    # cheek) slides along the bone and never sinks into it; it may leave it (lift-off).
+    # The gap is measured to the support's quadric (the bone's curvature at the node,
+    # fem/sliding.h): φ = n·d + ½ dᵀ S d, positive into the bone.
     slide = np.asarray(model.proto.slide_nodes, dtype=np.int64)
     normals = np.asarray(model.proto.slide_normals).reshape(-1, 3)
     on_skull = ~np.asarray(model.proto.slide_on_jaw, dtype=bool)
+    assert list(model.proto.slide_lift_off) == [True] * len(slide)
     moved = fit.fit_nodes_mm[slide[on_skull]] - model.nodes_m[slide[on_skull]] * 1e3
-    normal_mm = np.abs(np.einsum("ij,ij->i", moved, normals[on_skull]))
+    curvature = (
+        np.asarray(model.proto.slide_curvatures).reshape(-1, 3, 3)[on_skull] * 1e-3
+    )
+    assert np.abs(curvature).max() > 1e-3  # Curved supports: radii under 1 m somewhere.
+    gap_mm = np.einsum("ij,ij->i", moved, normals[on_skull]) + 0.5 * np.einsum(
+        "ij,ijk,ik->i", moved, curvature, moved
+    )
     tangential_mm = np.linalg.norm(moved, axis=1)
     assert tangential_mm.max() > 0.5
-    assert normal_mm.max() < 0.02 * tangential_mm.max(), (
-        normal_mm.max(),
+    assert gap_mm.max() < 0.02 * tangential_mm.max(), (
+        gap_mm.max(),
         tangential_mm.max(),
     )
+    # Most of it stays on the bone (the pull lifts only some of it off).
+    on_bone = np.abs(gap_mm) < 0.02 * tangential_mm.max()
+    assert on_bone.mean() > 0.5, on_bone.mean()
     # The reported fit is the equilibrium the inverse solved (the same markers' RMS).
     assert fit.inverse_rms_mm is not None
     assert abs(fit.rms_mm - fit.inverse_rms_mm) < 0.02 + 0.05 * fit.rms_mm
@@ -257,7 +315,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 39 + 2 * len(ICT_MUSCLES)
+    assert len(fit["activations"]) == 39 + 2 * len(ICT_MUSCLES) + 1  # + the pressure
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 

@@ -1,8 +1,8 @@
 // physeme-model: builds a model bundle from an anatomy spec, and describes one.
 //
 //   physeme-model build SPEC_DIR OUT_DIR [--tets N] [--quality Q] [--seed S]
-//                       [--max-marker-distance MM] [--facet-angle DEG] [--force]
-//                       [--output json]
+//                       [--max-marker-distance MM] [--facet-angle DEG]
+//                       [--slide-curvature MM] [--force] [--output json]
 //   physeme-model info BUNDLE [--output json]
 //
 // The spec format is documented in workers/include/physeme/model/anatomy_spec.h,
@@ -47,10 +47,12 @@ constexpr int kExitInvalid = 1, kExitUsage = 2, kExitInternal = 3;
 
 void PrintUsage(std::ostream& out) {
   out << "usage: physeme-model build SPEC_DIR OUT_DIR [--tets N] [--quality Q] [--seed S]\n"
-         "                           [--max-marker-distance MM] [--facet-angle DEG] [--force]\n"
-         "                           [--output json]\n"
+         "                           [--max-marker-distance MM] [--facet-angle DEG]\n"
+         "                           [--slide-curvature MM] [--force] [--output json]\n"
          "         --facet-angle: surface triangles of one region meeting above this dihedral\n"
          "                        angle form one TetGen facet (default 165; 179.9 = TetGen's)\n"
+         "         --slide-curvature: sliding supports follow the bone's curvature, fitted\n"
+         "                        over this distance (default 10 mm; 0: tangent planes)\n"
          "       physeme-model info BUNDLE [--output json]\n"
          "       physeme-model --version\n";
 }
@@ -134,6 +136,8 @@ int Info(const std::vector<std::string>& positional, bool json) {
             << "  muscles " << info.muscles << ":\n";
   for (const auto& [name, count] : info.tets_per_muscle)
     text << "    " << name << ": " << count << " tets\n";
+  for (const auto& [name, count] : info.triangles_per_pressure)
+    text << "    " << name << ": pressure actuator on " << count << " triangles\n";
   Emit(text.str());
   return 0;
 }
@@ -187,6 +191,8 @@ int main(int argc, char** argv) {
         options.max_marker_distance_mm = ParseNumber(arg, value());
       } else if (command == "build" && arg == "--facet-angle") {
         options.facet_merge_angle_deg = ParseNumber(arg, value());
+      } else if (command == "build" && arg == "--slide-curvature") {
+        options.slide_curvature_fit_mm = ParseNumber(arg, value());
       } else if (command == "build" && arg == "--force") {
         force = true;
       } else if (!arg.empty() && arg[0] == '-') {

@@ -106,12 +106,18 @@ bool Materials::IsValid(std::string* why) const {
 }
 
 Assembler::Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw,
-                     SlidingSupport sliding)
-    : mesh_(mesh), materials_(std::move(materials)), jaw_(jaw), sliding_(std::move(sliding)) {
+                     SlidingSupport sliding, PressureLoads pressures)
+    : mesh_(mesh),
+      materials_(std::move(materials)),
+      jaw_(jaw),
+      sliding_(std::move(sliding)),
+      pressures_(std::move(pressures)) {
   std::string why;
   if (!materials_.IsValid(&why)) Fail("invalid materials: " + why);
   if (!jaw_.IsValid(&why)) Fail("invalid jaw frame: " + why);
   if (!sliding_.IsValid(mesh.num_nodes(), &why)) Fail(why);
+  if (!pressures_.IsValid(mesh.num_nodes(), &why)) Fail(why);
+  pressure_forces_ = UnitPressureForces(pressures_, mesh.rest_positions());
   if (materials_.regions.empty()) materials_.regions.resize(1);
   if (materials_.muscles.empty()) materials_.muscles.resize(mesh.num_muscles());
   if (static_cast<int>(materials_.regions.size()) < mesh.num_materials()) {
@@ -387,7 +393,12 @@ AssemblySummary Assembler::EvaluateImpl(const mesh::NodeMatrix& x,
     summary.energy_magnitude += std::abs(energy[t]);
     summary.indefinite_tets += indefinite[t];
   }
-  summary.energy += AddSliding(x, forces, stiffness, &summary.energy_magnitude);
+  summary.energy += AddSliding(x, forces, stiffness, &summary.energy_magnitude, kind);
+  {
+    const double pressure = AddPressures(x, activations, forces, unit_forces);
+    summary.energy += pressure;
+    summary.energy_magnitude += std::abs(pressure);
+  }
   if (jaw_forces != nullptr && kind != HessianKind::kNone) AddSlidingJawForces(x, *theta, jaw_forces);
   summary.seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -407,7 +418,7 @@ double Assembler::Energy(const mesh::NodeMatrix& x, const Eigen::VectorXd& activ
   });
   double sum = 0.0;
   for (double e : energy) sum += e;
-  return sum + AddSliding(x, nullptr, nullptr, nullptr);
+  return sum + AddSliding(x, nullptr, nullptr, nullptr) + AddPressures(x, activations, nullptr, nullptr);
 }
 
 mesh::NodeMatrix Assembler::NodalForces(const mesh::NodeMatrix& x,
@@ -428,6 +439,10 @@ mesh::NodeMatrix Assembler::NodalForces(const mesh::NodeMatrix& x,
                         .force.transpose();
     }
   }
+  for (size_t j = 0; j < pressure_forces_.size(); ++j) {
+    const double a = activations(mesh_.num_muscles() + static_cast<Eigen::Index>(j));
+    for (const auto& [n, force] : pressure_forces_[j]) out.row(n) += a * force.transpose();
+  }
   return out;
 }
 
@@ -445,7 +460,25 @@ Eigen::MatrixXd Assembler::UnitActivationForces(const mesh::NodeMatrix& x) const
       if (k >= 0) g.block<3, 1>(3 * k, muscle) += s.forces.segment<3>(3 * a);
     }
   });
+  AddPressures(x, Eigen::VectorXd::Zero(num_muscles()), nullptr, &g);
   return g;
+}
+
+double Assembler::AddPressures(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
+                               Eigen::VectorXd* forces, Eigen::MatrixXd* unit_forces) const {
+  double energy = 0.0;
+  for (size_t j = 0; j < pressure_forces_.size(); ++j) {
+    const Eigen::Index column = mesh_.num_muscles() + static_cast<Eigen::Index>(j);
+    const double a = activations(column);
+    for (const auto& [n, force] : pressure_forces_[j]) {
+      energy -= a * force.dot((x.row(n) - mesh_.rest_positions().row(n)).transpose());
+      const int k = free_index_[n];
+      if (k < 0) continue;
+      if (forces != nullptr) forces->segment<3>(3 * k) += a * force;
+      if (unit_forces != nullptr) unit_forces->block<3, 1>(3 * k, column) += force;
+    }
+  }
+  return energy;
 }
 
 void Assembler::ApplyJaw(const Eigen::Vector3d& theta, mesh::NodeMatrix* x) const {
@@ -508,14 +541,16 @@ Eigen::Isometry3d Assembler::JawPoseOf(const mesh::NodeMatrix& x) const {
 }
 
 double Assembler::AddSliding(const mesh::NodeMatrix& x, Eigen::VectorXd* forces,
-                             StiffnessMatrix* stiffness, double* magnitude) const {
+                             StiffnessMatrix* stiffness, double* magnitude,
+                             HessianKind kind) const {
   if (sliding_.empty()) return 0.0;
   const Eigen::Isometry3d pose = JawPoseOf(x);
   double energy = 0.0;
   for (size_t i = 0; i < sliding_.nodes.size(); ++i) {
     const int n = sliding_.nodes[i];
-    const SlidingNodeTerm term = SlidingTerm(sliding_, static_cast<int>(i), x.row(n).transpose(),
-                                             mesh_.rest_positions().row(n).transpose(), pose);
+    const SlidingNodeTerm term =
+        SlidingTerm(sliding_, static_cast<int>(i), x.row(n).transpose(),
+                    mesh_.rest_positions().row(n).transpose(), pose, kind == HessianKind::kProjected);
     energy += term.energy;
     const int k = slide_free_[i];
     if (forces != nullptr) forces->segment<3>(3 * k) += term.force;

@@ -22,12 +22,12 @@ bool JawLimits::IsValid(std::string* why) const {
 
 FaceModel::FaceModel(mesh::TetMesh mesh, fem::Materials materials, fem::JawFrame jaw,
                      JawLimits limits, std::vector<markers::EmbeddedMarker> marker_list,
-                     fem::SlidingSupport sliding)
+                     fem::SlidingSupport sliding, fem::PressureLoads pressures)
     : mesh_(std::make_unique<mesh::TetMesh>(std::move(mesh))), limits_(limits) {
   std::string why;
   if (!limits_.IsValid(&why)) throw std::invalid_argument("FaceModel: " + why);
   assembler_ = std::make_unique<fem::Assembler>(*mesh_, std::move(materials), jaw,
-                                                std::move(sliding));
+                                                std::move(sliding), std::move(pressures));
   markers_ = markers::MarkerSet::Create(std::move(marker_list), mesh_->num_nodes());
   if (markers_.size() == 0) throw std::invalid_argument("FaceModel: the model has no markers");
 }
@@ -42,11 +42,27 @@ FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
     p.kappa = m.kappa_pa();
     materials.regions.push_back(p);
   }
+  fem::PressureLoads pressures;
   for (const v1::Muscle& m : bundle.muscles()) {
+    if (m.pressure_triangles_size() > 0) {
+      fem::PressureLoad load;
+      load.max_pressure_pa = m.sigma_max_pa();
+      load.triangles = Eigen::Map<const Eigen::Matrix<int, Eigen::Dynamic, 3, Eigen::RowMajor>>(
+          m.pressure_triangles().data(), m.pressure_triangles_size() / 3, 3);
+      pressures.loads.push_back(std::move(load));
+      continue;
+    }
     material::FiberParams f;
     if (m.sigma_max_pa() > 0.0) f.sigma_max = m.sigma_max_pa();
     materials.muscles.push_back(f);
   }
+  // Activations follow the bundle's muscles: the mesh's (tet_muscle ids) and
+  // then the pressure actuators, so no muscle of fibres may be without tets.
+  if (mesh.num_muscles() + pressures.size() != bundle.muscles_size())
+    throw std::invalid_argument("model.pb: " + std::to_string(bundle.muscles_size()) +
+                                " muscles but the tets name only " +
+                                std::to_string(mesh.num_muscles()) + " and " +
+                                std::to_string(pressures.size()) + " are pressure actuators");
   const v1::JawFrame& j = bundle.jaw();
   auto vec = [](const google::protobuf::RepeatedField<double>& r) {
     return Eigen::Vector3d(r.Get(0), r.Get(1), r.Get(2));
@@ -85,8 +101,13 @@ FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
       bundle.slide_normals().data(), num_slide, 3);
   sliding.areas = Eigen::Map<const Eigen::VectorXd>(bundle.slide_areas_m2().data(), num_slide);
   sliding.on_jaw.assign(bundle.slide_on_jaw().begin(), bundle.slide_on_jaw().end());
+  sliding.lift_off.assign(bundle.slide_lift_off().begin(), bundle.slide_lift_off().end());
+  if (bundle.slide_curvatures_size() != 0)
+    for (int i = 0; i < num_slide; ++i)
+      sliding.curvatures.push_back(Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(
+          bundle.slide_curvatures().data() + 9 * i));
   return FaceModel(std::move(mesh), std::move(materials), jaw, limits, std::move(list),
-                   std::move(sliding));
+                   std::move(sliding), std::move(pressures));
 }
 
 }  // namespace physeme::inverse

@@ -257,6 +257,26 @@ AnatomySpec ReadAnatomySpec(const std::string& directory) {
       spec.extra_bones.emplace_back(file, read_obj(file, false));
     }
   }
+  if (root.contains("sliding_lift_off")) {
+    if (!root["sliding_lift_off"].is_boolean()) r.Error("sliding_lift_off", "expected true or false");
+    spec.sliding_lift_off = root["sliding_lift_off"].get<bool>();
+  }
+
+  // Pressure actuators (optional).
+  if (root.contains("pressures")) {
+    const json& pressures = root["pressures"];
+    if (!pressures.is_array()) r.Error("pressures", "expected an array");
+    for (size_t i = 0; i < pressures.size(); ++i) {
+      const std::string path = "pressures[" + std::to_string(i) + "]";
+      PressureSpec pressure;
+      pressure.name = r.String(r.Get(pressures[i], path, "name"), path + ".name");
+      if (!muscle_names.insert(pressure.name).second)
+        r.Error(path + ".name", "duplicate muscle name \"" + pressure.name + "\"");
+      pressure.max_pressure_pa =
+          r.Positive(r.Get(pressures[i], path, "max_pressure_pa"), path + ".max_pressure_pa");
+      spec.pressures.push_back(pressure);
+    }
+  }
   spec.sha256 = hash.HexDigest();
   return spec;
 }

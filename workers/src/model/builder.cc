@@ -5,6 +5,9 @@
 #include <unistd.h>
 #include <oneapi/tbb/parallel_for.h>
 
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+
 #include <algorithm>
 #include <array>
 #include <cerrno>
@@ -414,6 +417,46 @@ v1::Muscle::Side ToProto(Side side) {
 
 }  // namespace
 
+Eigen::Matrix3d FitShapeTensor(const std::vector<Eigen::Vector3d>& points,
+                               const std::vector<Eigen::Vector3d>& normals, int n,
+                               const Eigen::Vector3d& normal, double radius_mm) {
+  const Eigen::Vector3d p = points[n];
+  const Eigen::Vector3d helper =
+      std::abs(normal.x()) < 0.9 ? Eigen::Vector3d::UnitX() : Eigen::Vector3d::UnitY();
+  const Eigen::Vector3d t1 = normal.cross(helper).normalized(), t2 = normal.cross(t1);
+  Eigen::Matrix3d normal_matrix = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+  int count = 0;
+  for (size_t q = 0; q < points.size(); ++q) {
+    const Eigen::Vector3d& m = normals[q];
+    if (static_cast<int>(q) == n || m.squaredNorm() == 0.0) continue;
+    const Eigen::Vector3d d = points[q] - p;
+    const double r = d.norm();
+    if (r > radius_mm || m.normalized().dot(normal) < 0.7) continue;
+    const double u1 = t1.dot(d), u2 = t2.dot(d), h = normal.dot(d);
+    const Eigen::Vector3d row(0.5 * u1 * u1, u1 * u2, 0.5 * u2 * u2);  // · (a, b, c) = −h.
+    const double w = 1.0 - (r / radius_mm) * (r / radius_mm);
+    normal_matrix += w * row * row.transpose();
+    rhs -= w * h * row;
+    ++count;
+  }
+  if (count < 5) return Eigen::Matrix3d::Zero();
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> spread(normal_matrix);
+  if (spread.eigenvalues()(0) < 1e-3 * spread.eigenvalues()(2) || spread.eigenvalues()(2) <= 0)
+    return Eigen::Matrix3d::Zero();
+  const Eigen::Vector3d abc = normal_matrix.ldlt().solve(rhs);
+  Eigen::Matrix2d s2;
+  s2 << abc(0), abc(1), abc(1), abc(2);
+  const Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> principal(s2);
+  const Eigen::Vector2d kappa = principal.eigenvalues().cwiseMax(-1.0 / radius_mm).cwiseMin(1.0 / radius_mm);
+  const Eigen::Matrix2d clamped =
+      principal.eigenvectors() * kappa.asDiagonal() * principal.eigenvectors().transpose();
+  Eigen::Matrix<double, 3, 2> basis;
+  basis << t1, t2;
+  const Eigen::Matrix3d shape = basis * clamped * basis.transpose();
+  return 0.5 * (shape + shape.transpose());
+}
+
 bool BuildOptions::IsValid(std::string* why) const {
   auto fail = [why](const char* message) {
     if (why) *why = message;
@@ -425,6 +468,8 @@ bool BuildOptions::IsValid(std::string* why) const {
   if (!(max_marker_distance_mm > 0)) return fail("max_marker_distance_mm must be > 0");
   if (!(facet_merge_angle_deg >= 90 && facet_merge_angle_deg <= 180))
     return fail("facet_merge_angle_deg must be in [90, 180]");
+  if (!(slide_curvature_fit_mm >= 0) || !std::isfinite(slide_curvature_fit_mm))
+    return fail("slide_curvature_fit_mm must be ≥ 0 (0: flat supports)");
   return true;
 }
 
@@ -501,6 +546,7 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
       ++it->second.second;
     }
   std::vector<char> fixed(num_nodes, 0), jaw(num_nodes, 0);
+  std::vector<int> oral_triangles;  // Node ids, 3 per triangle, outward.
   // Sliding faces: per node and bone (0 skull, 1 mandible), the area-weighted
   // normal sum and a third of the faces' area; and a third of the area of all
   // its boundary faces, which is what the node's support carries (a node on the
@@ -510,7 +556,17 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
       num_nodes, {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()});
   std::vector<std::array<double, 2>> slide_area(num_nodes, {0.0, 0.0});
   std::vector<double> boundary_area(num_nodes, 0.0);
+  // Per node and bone, the area-weighted normal of all its faces on that bone
+  // (held or sliding): the surface the sliding supports' curvature is fitted to.
+  std::vector<std::array<Eigen::Vector3d, 2>> bone_normal(
+      num_nodes, {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()});
+  auto add_bone = [&](const std::array<int, 3>& tri, int bone) {
+    const Eigen::Vector3d a = tg.nodes[tri[0]], b = tg.nodes[tri[1]], c = tg.nodes[tri[2]];
+    const Eigen::Vector3d cross = (b - a).cross(c - a);  // Outward: into the bone.
+    for (int n : tri) bone_normal[n][bone] += cross;
+  };
   auto add_sliding = [&](const std::array<int, 3>& tri, int bone) {
+    add_bone(tri, bone);
     const Eigen::Vector3d a = tg.nodes[tri[0]], b = tg.nodes[tri[1]], c = tg.nodes[tri[2]];
     const Eigen::Vector3d cross = (b - a).cross(c - a);  // Outward: into the bone.
     for (int n : tri) {
@@ -536,11 +592,17 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
       case Region::kCavity:
         for (int c : tri) bundle.add_cavity_triangles(c);
         break;
+      case Region::kOral:
+        for (int c : tri) bundle.add_cavity_triangles(c);
+        oral_triangles.insert(oral_triangles.end(), tri.begin(), tri.end());
+        break;
       case Region::kBoneFixed:
         for (int c : tri) fixed[c] = 1;
+        add_bone(tri, 0);
         break;
       case Region::kBoneJaw:
         for (int c : tri) jaw[c] = 1;
+        add_bone(tri, 1);
         break;
       case Region::kSlideFixed:
         add_sliding(tri, 0);
@@ -554,6 +616,9 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     if (fixed[n]) bundle.add_fixed_nodes(n);
     else if (jaw[n]) bundle.add_jaw_nodes(n);
   }
+  std::array<std::vector<Eigen::Vector3d>, 2> bone_normals;  // Per bone, per node.
+  for (int bone = 0; bone < 2; ++bone)
+    for (int n = 0; n < num_nodes; ++n) bone_normals[bone].push_back(bone_normal[n][bone]);
   // A node on both bones' sliding faces slides on the one with more of its area;
   // held nodes (fixed or jaw) do not slide.
   for (int n = 0; n < num_nodes; ++n) {
@@ -564,6 +629,13 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     for (int c = 0; c < 3; ++c) bundle.add_slide_normals(normal[c]);
     bundle.add_slide_areas_m2(boundary_area[n] * kMetresPerMm * kMetresPerMm);
     bundle.add_slide_on_jaw(bone == 1);
+    if (spec.sliding_lift_off) bundle.add_slide_lift_off(true);
+    if (options.slide_curvature_fit_mm > 0) {
+      const Eigen::Matrix3d shape = FitShapeTensor(tg.nodes, bone_normals[bone], n, normal,
+                                                   options.slide_curvature_fit_mm);
+      for (int r = 0; r < 3; ++r)
+        for (int c = 0; c < 3; ++c) bundle.add_slide_curvatures(shape(r, c) / kMetresPerMm);
+    }
   }
 
   // --- Materials and muscles -------------------------------------------------
@@ -617,6 +689,16 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     muscle->set_tet_count(tets_per_muscle[m]);
     muscle->set_radius_m(ms.radius_mm * kMetresPerMm);
     muscle->set_fiber_count(static_cast<int>(ms.fibers.size()));
+  }
+  if (!spec.pressures.empty() && oral_triangles.empty())
+    Fail("anatomy.json: pressures push on the oral group of the surface, which is empty");
+  for (const PressureSpec& ps : spec.pressures) {
+    v1::Muscle* muscle = bundle.add_muscles();
+    muscle->set_name(ps.name);
+    muscle->set_side(v1::Muscle::SIDE_CENTER);
+    muscle->set_sigma_max_pa(ps.max_pressure_pa);
+    muscle->set_material_id(spec.default_material);
+    for (int c : oral_triangles) muscle->add_pressure_triangles(c);
   }
 
   // --- Markers on the skin -----------------------------------------------------

@@ -2,6 +2,8 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Eigenvalues>
+
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
@@ -497,6 +499,19 @@ TEST(ModelBuilder, SlidingRegionsGiveFreeNodesThatStayOnTheBone) {
   options.target_tets = 3000;
   const v1::ModelBundle b = BuildModel(ReadAnatomySpec((dir / "spec").string()), options);
   ASSERT_GT(b.slide_nodes_size(), 10);
+  EXPECT_EQ(b.slide_lift_off_size(), 0);  // Two-sided unless the spec says "sliding_lift_off".
+  {
+    nlohmann::json lifting = testing::TestAnatomyJson();
+    lifting["sliding_lift_off"] = true;
+    testing::WriteTestSpec(dir / "lifting", lifting, obj);
+    const v1::ModelBundle l = BuildModel(ReadAnatomySpec((dir / "lifting").string()), options);
+    ASSERT_EQ(l.slide_lift_off_size(), l.slide_nodes_size());
+    for (bool flag : l.slide_lift_off()) EXPECT_TRUE(flag);
+    lifting["sliding_lift_off"] = "yes";
+    testing::WriteTestSpec(dir / "bad_lifting", lifting, obj);
+    EXPECT_THROW(ReadAnatomySpec((dir / "bad_lifting").string()), std::invalid_argument);
+  }
+  ASSERT_EQ(b.slide_curvatures_size(), 9 * b.slide_nodes_size());
   EXPECT_EQ(b.fixed_nodes_size(), 0);
   ASSERT_GT(b.jaw_nodes_size(), 0);
   const std::set<int> jaw(b.jaw_nodes().begin(), b.jaw_nodes().end());
@@ -510,6 +525,7 @@ TEST(ModelBuilder, SlidingRegionsGiveFreeNodesThatStayOnTheBone) {
     EXPECT_NEAR(b.slide_normals(3 * i + 1), 1.0, 1e-9);  // +y: out of the flesh, into the bone.
     EXPECT_FALSE(b.slide_on_jaw(i));
     area += b.slide_areas_m2(i);
+    for (int k = 0; k < 9; ++k) EXPECT_NEAR(b.slide_curvatures(9 * i + k), 0.0, 1e-6);  // Flat.
   }
   // The back above the slot is 80 × 32 mm; the nodes on its lower edge are the
   // jaw's, and those on its other edges carry a share of the sides and the top.
@@ -534,6 +550,145 @@ TEST(ModelBuilder, SlidingRegionsGiveFreeNodesThatStayOnTheBone) {
   for (int n : b.jaw_nodes())
     EXPECT_LT((x.row(n) - model.mesh().rest_positions().row(n)).norm(), 1e-12);
   fs::remove_all(dir);
+}
+
+// The slot's walls face the air in the mouth (oral) and a pressure actuator pushes
+// on them: it comes after the muscles, its triangles cover the walls, and in a
+// solve it widens the slot (the walls move out of it, into the flesh).
+TEST(ModelBuilder, PressureActuatorsPushOnTheOralSurface) {
+  const fs::path dir = testing::TempDir("pressure");
+  std::string obj = testing::TestSurfaceObj();
+  obj.replace(obj.find("g cavity"), 8, "g oral");
+  nlohmann::json anatomy = testing::TestAnatomyJson();
+  anatomy["pressures"] = {{{"name", "mouth_air"}, {"max_pressure_pa", 2000.0}}};
+  testing::WriteTestSpec(dir / "spec", anatomy, obj);
+  BuildOptions options;
+  options.target_tets = 3000;
+  const v1::ModelBundle b = BuildModel(ReadAnatomySpec((dir / "spec").string()), options);
+  const int fibre_muscles = static_cast<int>(anatomy["muscles"].size());
+  ASSERT_EQ(b.muscles_size(), fibre_muscles + 1);
+  const v1::Muscle& air = b.muscles(fibre_muscles);
+  EXPECT_EQ(air.name(), "mouth_air");
+  EXPECT_EQ(air.tet_count(), 0);
+  EXPECT_DOUBLE_EQ(air.sigma_max_pa(), 2000.0);
+  // The walls: top and bottom 30 × 20 mm, the ends 4 × 20 mm; also free.
+  ASSERT_EQ(air.pressure_triangles_size(), b.cavity_triangles_size());
+  Eigen::Vector3d area_vector = Eigen::Vector3d::Zero();
+  double area = 0.0;
+  for (int t = 0; t < air.pressure_triangles_size() / 3; ++t) {
+    const Eigen::Vector3d a = Node(b, air.pressure_triangles(3 * t));
+    const Eigen::Vector3d c1 = Node(b, air.pressure_triangles(3 * t + 1)) - a;
+    const Eigen::Vector3d c2 = Node(b, air.pressure_triangles(3 * t + 2)) - a;
+    area += 0.5 * c1.cross(c2).norm();
+    area_vector += 0.5 * c1.cross(c2);
+  }
+  EXPECT_NEAR(area, (2 * 30 * 20 + 2 * 4 * 20) * 1e-6, 1e-9);
+  EXPECT_LT(area_vector.norm(), 1e-9);  // Opposite walls: the pushes cancel.
+  const BundleInfo info = ComputeBundleInfo(b);
+  EXPECT_EQ(info.triangles_per_pressure.at("mouth_air"), air.pressure_triangles_size() / 3);
+  EXPECT_EQ(info.tets_per_muscle.count("mouth_air"), 0u);
+
+  const inverse::FaceModel model = inverse::FaceModel::FromBundle(b);
+  ASSERT_EQ(model.num_muscles(), fibre_muscles + 1);
+  solve::QuasistaticSolver solver(model.assembler());
+  mesh::NodeMatrix x = model.mesh().rest_positions();
+  Eigen::VectorXd a = Eigen::VectorXd::Zero(model.num_muscles());
+  a(fibre_muscles) = 1.0;
+  const solve::NewtonSummary summary = solver.Solve(a, Eigen::Vector3d::Zero(), &x);
+  ASSERT_EQ(summary.status, solve::NewtonStatus::kConverged) << summary.message;
+  // The slot (z in 28..32 mm, x in 25..55): its top wall rises, its bottom sinks.
+  double top = 0.0, bottom = 0.0;
+  int top_count = 0, bottom_count = 0;
+  for (int k = 0; k < air.pressure_triangles_size(); ++k) {
+    const int n = air.pressure_triangles(k);
+    const Eigen::Vector3d rest = model.mesh().rest_positions().row(n).transpose();
+    if (rest.x() < 0.026 || rest.x() > 0.054 || rest.y() > 0.018) continue;
+    const double dz = x(n, 2) - rest.z();
+    if (std::abs(rest.z() - 0.032) < 1e-9) top += dz, ++top_count;
+    if (std::abs(rest.z() - 0.028) < 1e-9) bottom += dz, ++bottom_count;
+  }
+  ASSERT_GT(top_count, 0);
+  ASSERT_GT(bottom_count, 0);
+  EXPECT_GT(top / top_count, 1e-6);
+  EXPECT_LT(bottom / bottom_count, -1e-6);
+
+  // Pressures need an oral surface, and their names are the muscles' too.
+  testing::WriteTestSpec(dir / "no_oral", anatomy, testing::TestSurfaceObj());
+  try {
+    BuildModel(ReadAnatomySpec((dir / "no_oral").string()), options);
+    ADD_FAILURE();
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("the oral group"), std::string::npos) << e.what();
+  }
+  anatomy["pressures"][0]["name"] = anatomy["muscles"][0]["name"];
+  testing::WriteTestSpec(dir / "duplicate", anatomy, obj);
+  try {
+    ReadAnatomySpec((dir / "duplicate").string());
+    ADD_FAILURE();
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("pressures[0].name: duplicate muscle name"), std::string::npos)
+        << e.what();
+  }
+  // In the bundle the actuators come last and have no tets.
+  v1::ModelBundle bad = b;
+  bad.mutable_muscles()->SwapElements(fibre_muscles - 1, fibre_muscles);
+  EXPECT_THROW(ValidateBundle(bad), std::invalid_argument);
+  bad = b;
+  bad.mutable_muscles(fibre_muscles)->set_tet_count(3);
+  EXPECT_THROW(ValidateBundle(bad), std::invalid_argument);
+  bad = b;
+  bad.mutable_muscles(fibre_muscles)->add_pressure_triangles(0);
+  EXPECT_THROW(ValidateBundle(bad), std::invalid_argument);
+  fs::remove_all(dir);
+}
+
+// The fitted shape tensor of sampled surfaces with known curvature: a cylinder of
+// radius 25 mm (the dental arch: curved around its axis, straight along it), seen
+// from outside and from inside, and a plane. The fit's sign convention: a surface
+// that bends toward the normal (away from the flesh on its other side) has
+// negative curvature, h = −½ uᵀ S u.
+TEST(ModelBuilder, ShapeTensorsFitKnownCurvatures) {
+  const double r = 25.0;
+  std::vector<Eigen::Vector3d> points, outward;
+  for (int i = -12; i <= 12; ++i)
+    for (int j = -6; j <= 6; ++j) {
+      const double angle = i * 1.5 / r, y = j * 1.5;  // 1.5 mm apart.
+      points.emplace_back(r * std::sin(angle), y, r * std::cos(angle));
+      outward.emplace_back(std::sin(angle), 0.0, std::cos(angle));
+    }
+  const int centre = static_cast<int>(points.size() / 2);
+  ASSERT_NEAR(points[centre].x(), 0.0, 1e-12);
+  ASSERT_NEAR(points[centre].y(), 0.0, 1e-12);
+  auto principal = [](const Eigen::Matrix3d& s) {
+    return Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d>(s).eigenvalues();
+  };
+  // The flesh outside the cylinder (the lips over the teeth): the normal into the
+  // bone is −outward, and the bone bends away from the flesh, toward the normal.
+  std::vector<Eigen::Vector3d> inward;
+  for (const Eigen::Vector3d& n : outward) inward.push_back(-n);
+  const Eigen::Matrix3d convex = FitShapeTensor(points, inward, centre, inward[centre], 10.0);
+  EXPECT_LT((convex * inward[centre]).norm(), 1e-12);
+  EXPECT_LT((convex - convex.transpose()).norm(), 1e-12);
+  const Eigen::Vector3d k = principal(convex);
+  EXPECT_NEAR(k(0), -1.0 / r, 0.03 / r);  // Around the axis: radius 25 mm.
+  EXPECT_NEAR(k(1), 0.0, 1e-9);           // Along the normal: nothing.
+  EXPECT_NEAR(k(2), 0.0, 1e-2 / r);       // Along the axis: straight (radius over 2.5 m).
+  EXPECT_NEAR(convex(0, 0), -1.0 / r, 0.03 / r);
+  // The flesh inside (a bone around it): the same surface, the opposite sign.
+  const Eigen::Matrix3d concave = FitShapeTensor(points, outward, centre, outward[centre], 10.0);
+  EXPECT_LT((concave + convex).norm(), 1e-9);
+  // Radii under the fit's radius are clamped to it; a plane is flat.
+  std::vector<Eigen::Vector3d> tight = points;
+  for (Eigen::Vector3d& p : tight) p *= 0.2;  // Radius 5 mm, points 0.3 mm apart.
+  EXPECT_NEAR(principal(FitShapeTensor(tight, inward, centre, inward[centre], 10.0))(0), -0.1, 1e-9);
+  std::vector<Eigen::Vector3d> plane;
+  for (const Eigen::Vector3d& p : points) plane.emplace_back(p.x(), p.y(), 7.0);
+  const Eigen::Vector3d up(0.0, 0.0, 1.0);
+  std::vector<Eigen::Vector3d> ups(plane.size(), up);
+  EXPECT_LT(FitShapeTensor(plane, ups, centre, up, 10.0).norm(), 1e-12);
+  // Too few points that agree: flat.
+  std::vector<Eigen::Vector3d> sideways(points.size(), Eigen::Vector3d::UnitX());
+  EXPECT_EQ(FitShapeTensor(points, sideways, centre, inward[centre], 10.0), Eigen::Matrix3d::Zero());
 }
 
 // --- corrupt bundles -----------------------------------------------------------
@@ -589,6 +744,25 @@ TEST_F(BuiltModel, CorruptBundlesAreRejectedNamingTheField) {
   ValidateBundle(b);  // A valid one passes ...
   b.mutable_slide_areas_m2()->RemoveLast();
   expect_error(b, "slide_areas_m2: has 0 values, expected 1");  // ... and without its area not.
+  // Curvatures: none or 9 per sliding node, symmetric, flat along the normal.
+  b = bundle();
+  slide(&b, free_node, 1.0);
+  for (int k = 0; k < 8; ++k) b.add_slide_curvatures(0.0);
+  expect_error(b, "slide_curvatures: has 8 values, expected 9");
+  b.add_slide_curvatures(40.0);  // S = 40 e_z e_zᵀ: the normal is e_x.
+  ValidateBundle(b);
+  b.set_slide_curvatures(0, 40.0);  // S e_x ≠ 0.
+  expect_error(b, "slide_curvatures[0]: bends along the normal");
+  b.set_slide_curvatures(0, 0.0);
+  b.set_slide_curvatures(5, 3.0);  // S(1, 2) ≠ S(2, 1).
+  expect_error(b, "slide_curvatures[0]: is not symmetric");
+  // Lift-off flags: none or one per sliding node.
+  b = bundle();
+  slide(&b, free_node, 1.0);
+  b.add_slide_lift_off(true);
+  ValidateBundle(b);
+  b.add_slide_lift_off(false);
+  expect_error(b, "slide_lift_off: has 2 values, expected 1");
   // Geometry: an inverted tet passes the field checks but not TetMesh::Create.
   b = bundle();
   std::swap(*b.mutable_tets()->Mutable(1), *b.mutable_tets()->Mutable(2));

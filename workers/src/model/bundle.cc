@@ -4,6 +4,7 @@
 #include <google/protobuf/io/zero_copy_stream_impl_lite.h>
 #include <unistd.h>
 
+#include <Eigen/Core>
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
@@ -31,7 +32,7 @@ class Checker {
     throw std::invalid_argument(what_ + ": " + field + ": " + message);
   }
   template <typename Field>
-  void Multiple(const Field& values, int k, const char* field) const {
+  void Multiple(const Field& values, int k, const std::string& field) const {
     if (values.size() % k != 0)
       Fail(field, "has " + std::to_string(values.size()) + " values, not a multiple of " +
                       std::to_string(k));
@@ -183,6 +184,15 @@ void ValidateBundle(const v1::ModelBundle& b) {
     c.Positive(muscle.sigma_max_pa(), field + ".sigma_max_pa");
     if (muscle.material_id() < 0 || muscle.material_id() >= b.materials_size())
       c.Fail(field + ".material_id", "out of range");
+    const bool pressure = muscle.pressure_triangles_size() > 0;
+    if (pressure) {
+      c.Multiple(muscle.pressure_triangles(), 3, field + ".pressure_triangles");
+      c.Indices(muscle.pressure_triangles(), 0, num_nodes, field + ".pressure_triangles", "nodes");
+      if (muscle.tet_count() != 0 || counts[m] != 0)
+        c.Fail(field + ".tet_count", "a pressure actuator has no tets");
+    } else if (m > 0 && b.muscles(m - 1).pressure_triangles_size() > 0) {
+      c.Fail(field, "a muscle of fibres after a pressure actuator (they come last)");
+    }
     if (muscle.tet_count() != counts[m])
       c.Fail(field + ".tet_count", std::to_string(muscle.tet_count()) + " but " +
                                        std::to_string(counts[m]) + " tets name this muscle");
@@ -206,6 +216,11 @@ void ValidateBundle(const v1::ModelBundle& b) {
   c.Finite(b.slide_normals(), "slide_normals");
   c.Size(b.slide_areas_m2(), b.slide_nodes_size(), "slide_areas_m2");
   c.Size(b.slide_on_jaw(), b.slide_nodes_size(), "slide_on_jaw");
+  if (b.slide_lift_off_size() != 0) c.Size(b.slide_lift_off(), b.slide_nodes_size(), "slide_lift_off");
+  if (b.slide_curvatures_size() != 0) {
+    c.Size(b.slide_curvatures(), 9 * b.slide_nodes_size(), "slide_curvatures");
+    c.Finite(b.slide_curvatures(), "slide_curvatures");
+  }
   {
     // fixed_nodes and jaw_nodes were checked sorted above.
     auto in = [](const google::protobuf::RepeatedField<int32_t>& sorted, int node) {
@@ -221,6 +236,19 @@ void ValidateBundle(const v1::ModelBundle& b) {
       if (std::abs(std::sqrt(nx * nx + ny * ny + nz * nz) - 1.0) > 1e-6)
         c.Fail("slide_normals[" + std::to_string(i) + "]", "is not a unit vector");
       c.Positive(b.slide_areas_m2(i), "slide_areas_m2[" + std::to_string(i) + "]");
+      if (b.slide_curvatures_size() == 9 * b.slide_nodes_size()) {
+        Eigen::Matrix3d s;
+        for (int r = 0; r < 3; ++r)
+          for (int k = 0; k < 3; ++k) s(r, k) = b.slide_curvatures(9 * i + 3 * r + k);
+        const double scale = 1.0 + s.norm();
+        const Eigen::Vector3d n(nx, ny, nz);
+        if (!s.allFinite()) continue;
+        if ((s - s.transpose()).norm() > 1e-9 * scale)
+          c.Fail("slide_curvatures[" + std::to_string(i) + "]", "is not symmetric");
+        else if ((s * n).norm() > 1e-6 * scale)
+          c.Fail("slide_curvatures[" + std::to_string(i) + "]",
+                 "bends along the normal (S n must be 0)");
+      }
     }
   }
   c.Multiple(b.skin_triangles(), 3, "skin_triangles");

@@ -63,7 +63,12 @@ BundleInfo ComputeBundleInfo(const v1::ModelBundle& b) {
   info.free_nodes = info.nodes - info.fixed_nodes - info.jaw_nodes;
   info.slide_nodes = b.slide_nodes_size();
   info.max_marker_distance_mm = b.build().max_marker_distance_m() * 1e3;
-  for (const auto& muscle : b.muscles()) info.tets_per_muscle[muscle.name()] = 0;
+  for (const auto& muscle : b.muscles()) {
+    if (muscle.pressure_triangles_size() > 0)
+      info.triangles_per_pressure[muscle.name()] = muscle.pressure_triangles_size() / 3;
+    else
+      info.tets_per_muscle[muscle.name()] = 0;
+  }
   info.quality_bound = b.build().quality();
   info.min_dihedral_deg = 180;
   double volume = 0, ratio_sum = 0;
@@ -116,7 +121,8 @@ std::string BundleInfoJson(const BundleInfo& info, const std::string& sha256) {
        info.tets ? static_cast<double>(info.tets_above_quality_bound) / info.tets : 0.0},
       {"volume_cm3", info.volume_cm3},
       {"max_marker_distance_mm", info.max_marker_distance_mm},
-      {"tets_per_muscle", info.tets_per_muscle}};
+      {"tets_per_muscle", info.tets_per_muscle},
+      {"triangles_per_pressure", info.triangles_per_pressure}};
   if (!sha256.empty()) j["sha256"] = sha256;
   return j.dump(2);
 }

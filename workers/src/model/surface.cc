@@ -133,6 +133,7 @@ const char* RegionName(Region region) {
     case Region::kCavity: return "cavity";
     case Region::kSlideFixed: return "slide_fixed";
     case Region::kSlideJaw: return "slide_jaw";
+    case Region::kOral: return "oral";
   }
   return "?";
 }

@@ -191,12 +191,14 @@ def import_ict_command(
     from physeme.model.ict import import_ict
 
     made = import_ict(ict_dir, out, target_tets=tets, spec_dir=spec, force=force)
+    pressures = [p.name for p in made.face.spec.pressures]
     summary = {
         "bundle": str(made.bundle_dir),
         "spec": str(made.spec_dir),
         "tets": made.build.get("tets"),
         "nodes": made.build.get("nodes"),
         "muscles": len(made.face.spec.muscles),
+        "pressures": pressures,
         "markers": len(made.face.spec.markers),
         "skin_vertices": len(np.unique(made.face.skin_faces)),
         "jaw_axis_point_mm": list(made.face.spec.jaw.tmj_axis_point),
@@ -207,8 +209,9 @@ def import_ict_command(
         print_json(summary)
     else:
         console.print(
-            f"wrote {out}: {summary['tets']} tets, {summary['muscles']} muscles, "
-            f"{summary['markers']} markers on ICT vertices; spec {made.spec_dir}, "
+            f"wrote {out}: {summary['tets']} tets, {summary['muscles']} muscles"
+            + "".join(f" + pressure actuator {name}" for name in pressures)
+            + f", {summary['markers']} markers on ICT vertices; spec {made.spec_dir}, "
             f"preview {made.preview}"
         )
 

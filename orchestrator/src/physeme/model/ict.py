@@ -85,6 +85,7 @@ from physeme.model.spec import (
     Marker,
     Material,
     Muscle,
+    Pressure,
     Vec3,
     write_spec,
 )
@@ -148,6 +149,10 @@ def _template_landmarks() -> FloatArray:
 
 #: The 68 landmarks' (x, y) in the generated face's plane (see _template_landmarks).
 TEMPLATE_LANDMARKS: FloatArray = _template_landmarks()
+
+
+#: The name of the ICT face's intraoral pressure actuator (IctOptions.intraoral_pressure_pa).
+INTRAORAL_PRESSURE = "intraoral_pressure"
 
 
 class IctError(PhysemeError):
@@ -555,8 +560,13 @@ class IctOptions:
     the stretch (the lips' backs: of the pucker too); softer tissue or stronger muscles
     did not help either (the saturated muscles are limited by where the flesh can go,
     not by their force; with the backs sliding, 3× the orbicularis' stress explained
-    0.03 more of the pucker, still saturated). Letting the sliding lips leave the
-    teeth (a one-sided support) explained under 0.01 more of any shape."""
+    0.03 more of the pucker, still saturated). The inner surface rests on the bone
+    as in the vestibule: the lips' backs, the mandible's body and the maxilla and
+    zygoma above the free band slide on it and may leave it (one-sided supports on
+    the bone's curvature), and the intraoral pressure pushes on the free surface
+    between them; over the two-sided lips' backs alone that explained 0.03 more of
+    the pucker, 0.15 more of cheekPuff_L and 0.024 more of the shapes not tuned on.
+    (The lips alone one-sided: under 0.01 more of any shape.)"""
 
     #: Skin spacing at the lips and far from the mouth (it grows linearly between).
     lip_spacing_mm: float = 5.0
@@ -590,21 +600,33 @@ class IctOptions:
     lip_backing_half_width_mm: float = 20.0
     #: ... except within this distance (template y) of the slit.
     lip_backing_from_slit_mm: float = 4.0
-    #: Zones of the inner surface where the flesh slides on the bone (neither into
-    #: it nor away from it) instead of being held or free: "lip_backs" (the backs
+    #: Zones of the inner surface where the flesh slides on the bone (never into it;
+    #: away from it only with sliding_lift_off) instead of being held or free: "lip_backs" (the backs
     #: over the teeth, lip_backing_*), "jaw_body" (the mandible's body and the
     #: masseter below the free band), "cheek_band" (the free band between the jaws),
     #: "cheek_upper" (the maxilla and the zygoma above the band, up to
     #: cheek_slides_below_mm). Measured at 27k tets, explained on the shapes the
     #: issue names (mouthSmile_L, mouthStretch_L, mouthPucker, jawOpen) | the mean
     #: over six others (cheekPuff_L, mouthFrown_L, mouthLowerDown_L, mouthPress_L,
-    #: mouthUpperUp_L, jawLeft): held backs 0.632 0.54 0.47 0.858 | 0.525;
-    #: "lip_backs" (the default) 0.654 0.550 0.472 0.854 | 0.528; + "jaw_body" 0.651
+    #: mouthUpperUp_L, jawLeft), two-sided flat supports: held backs 0.632 0.54 0.47
+    #: 0.858 | 0.525; "lip_backs" 0.654 0.550 0.472 0.854 | 0.528; + "jaw_body" 0.651
     #: 0.603 0.447 0.859 | 0.515 (the stretch's lower cheek follows the corner, the
     #: others lose); + "cheek_band" 0.636 0.547 0.448 0.826 (the cheek between the
     #: jaws bulges and hollows); + "cheek_upper" 0.635 0.584 0.484 0.846; the cut
     #: rim's held walls sliding too: smile 0.595, stretch 0.509.
-    sliding: tuple[str, ...] = ("lip_backs",)
+    #: With curved supports (the builder's default) and lift-off (below), as a
+    #: vestibule: "lip_backs" + "jaw_body" + "cheek_upper" (the default) 0.631 0.564
+    #: 0.497 0.859 | 0.547 (cheekPuff_L 0.445); + "cheek_band" 0.618 0.570 0.523
+    #: 0.842 (cheekPuff_L 0.373); "lip_backs" alone, two-sided 0.624 0.560 0.471
+    #: 0.860 | 0.523 (cheekPuff_L 0.291; the pressure's oral faces change the mesh).
+    #: Meshes of the same spec built with other
+    #: TetGen seeds spread by ±0.015 (smile 0.617-0.657 over six meshes).
+    sliding: tuple[str, ...] = ("lip_backs", "jaw_body", "cheek_upper")
+    #: The sliding flesh may leave the bone (one-sided supports): it rests on the
+    #: teeth and the bone as in the vestibule, where air (the intraoral pressure)
+    #: lifts the cheeks and lips off, and the orbicularis' squeeze pushes the lips
+    #: forward off the teeth instead of along them.
+    sliding_lift_off: bool = True
     cheek_slides_below_mm: float = 40.0
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
@@ -613,6 +635,9 @@ class IctOptions:
     muscle_stress_by_prefix: dict[str, float] = field(default_factory=dict)
     #: The ICT muscles (:data:`ICT_MUSCLES`) added to the template's 39.
     extra_muscles: tuple[str, ...] = tuple(ICT_MUSCLES)
+    #: Peak intraoral pressure, Pa, of the pressure actuator on the mouth's free
+    #: inner surface (None: no actuator): the air that puffs the cheeks out.
+    intraoral_pressure_pa: float | None = 10000.0
     #: How far the eye caps sit behind the lid margins, mm.
     eye_cap_depth_mm: float = 4.0
     materials: dict[str, Material] = field(
@@ -1059,6 +1084,11 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         where = zones[zone]
         inner_regions[where & on_skull] = REGIONS.index("slide_fixed")
         inner_regions[where & ~on_skull] = REGIONS.index("slide_jaw")
+    if options.intraoral_pressure_pa is not None:
+        # The free inner surface faces the air in the mouth (the cheeks between the
+        # jaws, the lips' backs along the slit and at the corners): the intraoral
+        # pressure pushes on it.
+        inner_regions[inner_regions == REGIONS.index("cavity")] = REGIONS.index("oral")
     wall_faces: list[tuple[int, int, int]] = []
     wall_regions: list[int] = []
     for k in (rim, mouth):
@@ -1194,6 +1224,10 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         landmarks=landmarks,
         jaw=_jaw(ict, hinge),
         markers=marker_list,
+        pressures=[]
+        if options.intraoral_pressure_pa is None
+        else [Pressure(name=INTRAORAL_PRESSURE, max_pressure_pa=options.intraoral_pressure_pa)],
+        sliding_lift_off=options.sliding_lift_off,
     )
     write_spec(out, spec, vertices, all_faces, regions)
     (out / "ict.json").write_text(

@@ -21,12 +21,13 @@ import numpy.typing as npt
 from pydantic import BaseModel, Field
 
 Vec3 = tuple[float, float, float]
-Region = Literal["skin", "bone_fixed", "bone_jaw", "cavity", "slide_fixed", "slide_jaw"]
+Region = Literal["skin", "bone_fixed", "bone_jaw", "cavity", "slide_fixed", "slide_jaw", "oral"]
 #: Regions of the flesh's surface, in the builder's codes: skin; held by the skull
 #: (bone_fixed) or the mandible (bone_jaw); free (cavity); sliding on the skull
 #: (slide_fixed) or the mandible (slide_jaw): the flesh moves along the bone there,
 #: neither into it nor away from it (the lips over the teeth, the cheek over the
-#: masseter).
+#: masseter); free and facing the air in the mouth (oral): the spec's pressures
+#: push on it.
 REGIONS: tuple[Region, ...] = (
     "skin",
     "bone_fixed",
@@ -34,6 +35,7 @@ REGIONS: tuple[Region, ...] = (
     "cavity",
     "slide_fixed",
     "slide_jaw",
+    "oral",
 )
 
 
@@ -55,6 +57,14 @@ class Muscle(BaseModel):
     radius_mm: float = Field(gt=0)
     sigma_max_pa: float = Field(3.0e5, gt=0, description="Peak isometric fibre stress, Pa.")
     fibers: list[list[Vec3]] = Field(min_length=1, description="Polylines, origin → insertion.")
+
+
+class Pressure(BaseModel):
+    """A pressure actuator: the air in the mouth pushing on the oral surface (an
+    activation like a muscle's, after the muscles; at 1 the pressure is the peak)."""
+
+    name: str
+    max_pressure_pa: float = Field(gt=0, description="Pressure at activation 1, Pa.")
 
 
 class Jaw(BaseModel):
@@ -89,6 +99,9 @@ class AnatomySpec(BaseModel):
     jaw: Jaw
     markers: list[Marker]
     extra_bones: list[str] = Field(default_factory=list)
+    pressures: list[Pressure] = Field(default_factory=list)
+    #: The flesh on the slide_* faces may leave the bone (one-sided supports).
+    sliding_lift_off: bool = False
 
 
 def write_spec(

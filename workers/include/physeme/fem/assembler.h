@@ -1,13 +1,15 @@
 // Assembly of the flesh's total energy E(x, a), internal forces f = −∂E/∂x_F
 // and stiffness K_FF = ∂²E/∂x_F² over the free degrees of freedom.
 //
-// E(x, a) = Σ_tets V_t [W_MR(F_t; region) + W_fiber(F_t; a_{muscle(t)})] + E_s
+// E(x, a) = Σ_tets V_t [W_MR(F_t; region) + W_fiber(F_t; a_{muscle(t)})] + E_s + E_p
 // (material/mooney_rivlin.h, material/fiber.h; E_s the sliding supports of
 // fem/sliding.h, whose mandible-carried planes take their pose from the jaw
-// nodes of x, so x must hold them as ApplyJaw placed them). Positions x are #nodes × 3
+// nodes of x, so x must hold them as ApplyJaw placed them; E_p the pressure
+// actuators of fem/pressure.h). Positions x are #nodes × 3
 // (metres, mesh::NodeMatrix); fixed and jaw-driven nodes take whatever x
 // holds (use ApplyJaw to place the jaw nodes for θ). Activations a: one per
-// muscle (#muscles), dimensionless, normally in [0, 1].
+// muscle of the mesh and then one per pressure load (num_muscles() counts
+// both: every actuator the inverse solves for), dimensionless, normally in [0, 1].
 //
 // Free DOF numbering: node n (free) owns dofs 3·k + c where k is n's index in
 // mesh.free_nodes() and c ∈ {x, y, z}. Forces are in N, stiffness in N/m.
@@ -37,6 +39,7 @@
 #include <vector>
 
 #include "physeme/fem/jaw.h"
+#include "physeme/fem/pressure.h"
 #include "physeme/fem/sliding.h"
 #include "physeme/material/fiber.h"
 #include "physeme/material/kernel.h"
@@ -73,13 +76,15 @@ class Assembler {
   // not cover the mesh's material/muscle ids, or a sliding node is not free
   // (or slides on a mandible with fewer than three non-collinear jaw nodes).
   Assembler(const mesh::TetMesh& mesh, Materials materials, JawFrame jaw = {},
-            SlidingSupport sliding = {});
+            SlidingSupport sliding = {}, PressureLoads pressures = {});
 
   const mesh::TetMesh& mesh() const { return mesh_; }
   const JawFrame& jaw() const { return jaw_; }
   const SlidingSupport& sliding() const { return sliding_; }
   int num_free_dofs() const { return 3 * static_cast<int>(mesh_.free_nodes().size()); }
-  int num_muscles() const { return mesh_.num_muscles(); }
+  // Actuators: the mesh's muscles, then the pressure loads.
+  int num_muscles() const { return mesh_.num_muscles() + pressures_.size(); }
+  const PressureLoads& pressures() const { return pressures_; }
   // Free index of each node (−1 for fixed and jaw nodes); dofs are 3·index + c.
   const std::vector<int>& free_index() const { return free_index_; }
   int num_colors() const { return static_cast<int>(colors_.size()); }
@@ -152,9 +157,15 @@ class Assembler {
   // mandible-carried sliding nodes): exact for x placed by ApplyJaw.
   Eigen::Isometry3d JawPoseOf(const mesh::NodeMatrix& x) const;
   // Adds the sliding supports' energy (returned; |energy| to *magnitude),
-  // forces and stiffness (either may be null).
+  // forces and stiffness (either may be null; kProjected: PSD blocks).
   double AddSliding(const mesh::NodeMatrix& x, Eigen::VectorXd* forces,
-                    StiffnessMatrix* stiffness, double* magnitude) const;
+                    StiffnessMatrix* stiffness, double* magnitude,
+                    material::HessianKind kind = material::HessianKind::kExact) const;
+  // The pressure loads' energy at x (returned) and forces on the free dofs
+  // (added to *forces if non-null), at `activations`; their unit forces into
+  // the columns after the muscles' of *unit_forces if non-null.
+  double AddPressures(const mesh::NodeMatrix& x, const Eigen::VectorXd& activations,
+                      Eigen::VectorXd* forces, Eigen::MatrixXd* unit_forces) const;
   // Adds the sliding supports' ∂f/∂θ to *jaw_forces (#free dofs × 3).
   void AddSlidingJawForces(const mesh::NodeMatrix& x, const Eigen::Vector3d& theta,
                            Eigen::MatrixXd* jaw_forces) const;
@@ -163,6 +174,9 @@ class Assembler {
   Materials materials_;
   JawFrame jaw_;
   SlidingSupport sliding_;
+  PressureLoads pressures_;
+  // Per pressure load, (node, force at unit activation) at rest.
+  std::vector<std::vector<std::pair<int, Eigen::Vector3d>>> pressure_forces_;
   // Per sliding node: its free index, and the value indices of its diagonal
   // block's upper triangle in K_FF ((0,0) (0,1) (1,1) (0,2) (1,2) (2,2)).
   std::vector<int> slide_free_;

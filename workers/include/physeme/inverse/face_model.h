@@ -40,7 +40,8 @@ class FaceModel {
   // Throws std::invalid_argument when materials, jaw, limits or sliding are
   // invalid or a marker does not fit the mesh.
   FaceModel(mesh::TetMesh mesh, fem::Materials materials, fem::JawFrame jaw, JawLimits limits,
-            std::vector<markers::EmbeddedMarker> markers, fem::SlidingSupport sliding = {});
+            std::vector<markers::EmbeddedMarker> markers, fem::SlidingSupport sliding = {},
+            fem::PressureLoads pressures = {});
 
   // From a model bundle (model/bundle.h; validated again here): materials and
   // muscle σmax, jaw frame (condyle distance = |left − right condyle|), jaw
@@ -56,7 +57,8 @@ class FaceModel {
   const fem::Assembler& assembler() const { return *assembler_; }
   const markers::MarkerSet& markers() const { return markers_; }
   const JawLimits& jaw_limits() const { return limits_; }
-  int num_muscles() const { return mesh_->num_muscles(); }
+  // Actuators: the muscles of fibres, then the pressure actuators.
+  int num_muscles() const { return assembler_->num_muscles(); }
   int num_markers() const { return markers_.size(); }
 
  private:

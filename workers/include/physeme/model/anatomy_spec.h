@@ -29,7 +29,11 @@
 //             "condyle_left": [x,y,z], "condyle_right": [x,y,z],
 //             "opening_range_deg": [-2, 28], "slide_range_mm": [-1, 6]},
 //     "markers": [{"name": "m001", "position": [x,y,z], "rigid": false}],  // optional
-//     "extra_bones": ["teeth.obj"]             // optional closed surfaces carried along
+//     "extra_bones": ["teeth.obj"],            // optional closed surfaces carried along
+//     "pressures": [{"name": "intraoral_pressure",  // optional pressure actuators on the
+//                    "max_pressure_pa": 3000}],     // oral group (unique among the muscles)
+//     "sliding_lift_off": false               // optional: the slide_* faces' flesh may
+//                                             // leave the bone (one-sided supports)
 //   }
 //
 //   surface.obj: a closed, 2-manifold, consistently oriented, non-self-
@@ -40,6 +44,8 @@
 //     g bone_fixed  cranium/maxilla interface: its nodes are fixed
 //     g bone_jaw    mandible interface: its nodes move with the jaw
 //     g cavity      mouth / inner lip surface: free
+//     g oral        free surface facing the air in the mouth (the inner cheek
+//                   and lips): the spec's pressures push on it
 //   A face before any `g` line or in another group is an error.
 //
 // ReadAnatomySpec parses and validates all of it and throws
@@ -63,17 +69,19 @@ namespace physeme::model {
 // Region of a boundary face of the flesh surface (stable codes: TetGen facet
 // marker = code + 1).
 // bone_*: the flesh is held by the skull (fixed) or the mandible (jaw);
-// slide_*: it slides on that bone (sliding nodes, fem/sliding.h); cavity: free.
+// slide_*: it slides on that bone (sliding nodes, fem/sliding.h); cavity: free;
+// oral: free, and pushed by the pressure actuators (fem/pressure.h).
 enum class Region : int {
   kSkin = 0,
   kBoneFixed = 1,
   kBoneJaw = 2,
   kCavity = 3,
   kSlideFixed = 4,
-  kSlideJaw = 5
+  kSlideJaw = 5,
+  kOral = 6
 };
-inline constexpr int kNumRegions = 6;
-// "skin", "bone_fixed", "bone_jaw", "cavity", "slide_fixed", "slide_jaw".
+inline constexpr int kNumRegions = 7;
+// "skin", "bone_fixed", "bone_jaw", "cavity", "slide_fixed", "slide_jaw", "oral".
 const char* RegionName(Region region);
 
 // A triangle surface read from OBJ, millimetres.
@@ -98,6 +106,13 @@ struct MuscleSpec {
   double sigma_max_pa = 0;
   std::vector<std::vector<Eigen::Vector3d>> fibers;  // Polylines, mm.
   std::optional<TriangleSurface> surface;            // Closed muscle volume, mm.
+};
+
+// A pressure actuator: the air in the mouth pushing on the oral surface, up to
+// max_pressure_pa at activation 1 (fem/pressure.h).
+struct PressureSpec {
+  std::string name;
+  double max_pressure_pa = 0;
 };
 
 struct JawSpec {
@@ -126,6 +141,8 @@ struct AnatomySpec {
   JawSpec jaw;
   std::vector<MarkerSpec> markers;
   std::vector<std::pair<std::string, TriangleSurface>> extra_bones;  // (file name, surface)
+  std::vector<PressureSpec> pressures;  // Spec order; after the muscles in the activations.
+  bool sliding_lift_off = false;        // Sliding supports are one-sided (fem/sliding.h).
   // SHA-256 over anatomy.json and each file it names, in the order read.
   std::string sha256;
 };

@@ -48,14 +48,22 @@
 // next to sharp input edges) may exceed the bound. `physeme-model info`
 // reports them as tets_above_quality_bound.
 //
+// Sliding nodes (free nodes of the slide_fixed / slide_jaw faces) get the
+// bone's area-weighted normal there and its shape tensor, a least-squares
+// quadric h = −½ uᵀ S u over the surface nodes of the same bone (held or
+// sliding) within slide_curvature_fit_mm whose normals agree (cos > 0.7);
+// with fewer than 5 such nodes, or too little spread, the support is flat.
+//
 // Errors a user can cause (invalid spec, a muscle that gets no tets, a marker
 // farther than max_marker_distance_mm from the skin, TetGen refusing the
 // surface) throw std::invalid_argument. Thread-safe (TetGen keeps no globals;
 // each run forks a child process, so the caller must allow fork()).
 #pragma once
 
+#include <Eigen/Core>
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "physeme/model/anatomy_spec.h"
 #include "physeme/v1/model.pb.h"
@@ -70,6 +78,11 @@ struct BuildOptions {
   // Adjacent surface triangles of one region whose dihedral angle exceeds
   // this (degrees) form one TetGen facet (see top); 179.9 = TetGen's default.
   double facet_merge_angle_deg = 165.0;
+  // Each sliding node's support follows the bone's curvature, fitted as a
+  // quadric to the bone's surface nodes within this distance (mm); radii below
+  // it are clamped to it (the fit cannot tell them from the facets). 0: every
+  // support is the bone's tangent plane.
+  double slide_curvature_fit_mm = 10.0;
 
   bool IsValid(std::string* why) const;
 };
@@ -88,6 +101,16 @@ struct BuildSummary {
   // forces a finer mesh).
   std::string note;
 };
+
+// The shape tensor S (1/mm, symmetric, S normal = 0) of a surface at points[n]
+// with unit `normal`: the least-squares quadric h = −½ uᵀ S u through the
+// points q within `radius_mm` whose `normals` (any length; zero: not on the
+// surface) agree with it (cos > 0.7), u the tangent and h the normal part of
+// q − points[n], weighted 1 − (|q − p| / radius)²; principal radii clamped to
+// radius_mm; zero with fewer than 5 such points or too little spread.
+Eigen::Matrix3d FitShapeTensor(const std::vector<Eigen::Vector3d>& points,
+                               const std::vector<Eigen::Vector3d>& normals, int n,
+                               const Eigen::Vector3d& normal, double radius_mm);
 
 // Throws std::invalid_argument (see top).
 v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,

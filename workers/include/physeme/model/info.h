@@ -33,7 +33,9 @@ struct BundleInfo {
   int tets_above_quality_bound = 0;  // Radius-edge ratio > quality_bound (see builder.h).
   double volume_cm3 = 0;           // Sum of signed tet volumes.
   double max_marker_distance_mm = 0;
-  std::map<std::string, int> tets_per_muscle;  // Counted from tet_muscle.
+  std::map<std::string, int> tets_per_muscle;  // Counted from tet_muscle (fibre muscles).
+  // Pressure actuators (of `muscles`): their triangles, counted.
+  std::map<std::string, int> triangles_per_pressure;
 };
 
 // Expects a validated bundle (ValidateBundle).
