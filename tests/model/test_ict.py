@@ -18,7 +18,7 @@ from physeme.model.generate import muscles as template_muscles
 from physeme.model.ict import (
     FACE_VERTICES,
     ICT_MUSCLES,
-    INTRAORAL_PRESSURE,
+    INTRAORAL_PRESSURES,
     LANDMARK_VERTICES,
     IctError,
     IctOptions,
@@ -55,7 +55,7 @@ SHORT_OF_GOAL: dict[str, str] = {
     "mouthSmile_L": "the corner moves out 11 mm and back 6 where the target moves out 7 "
     "and back 9 (along the dental arch; supports that follow the arch's curvature do not "
     "change that), and the cheek beside the cut rim rises 4-5 mm in the target, 1-3 in "
-    "the fit [0.63]",
+    "the fit [0.64]",
     "mouthStretch_L": "the corner moves back 4-5 of the target's 6-7 mm (the arch again) "
     "and the lower cheek beside it sinks 2 mm where the target's stays [0.56]",
 }
@@ -128,12 +128,21 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     # and last the intraoral pressure (no tets: it pushes on the mouth's free surface).
     extra = [f"{name}_{side}" for name in ICT_MUSCLES for side in "lr"]
     fibre_muscles = [m.name for m in template_muscles()] + extra
-    assert model.muscle_names == fibre_muscles + [INTRAORAL_PRESSURE]
+    assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
     )
-    assert counts[:-1].min() >= 10, dict(zip(model.muscle_names, counts, strict=True))
-    assert counts[-1] == 0
+    fibre = len(fibre_muscles)
+    assert counts[:fibre].min() >= 10, dict(
+        zip(model.muscle_names, counts, strict=True)
+    )
+    assert (counts[fibre:] == 0).all()
+    # Each pressure pushes on its own half of the mouth's free inner surface.
+    for name, sign in zip(INTRAORAL_PRESSURES, (1.0, -1.0), strict=True):
+        muscle = model.proto.muscles[model.muscle_names.index(name)]
+        corners = np.asarray(muscle.pressure_triangles).reshape(-1, 3)
+        assert len(corners) > 100
+        assert (sign * model.nodes_m[corners, 0].mean(axis=1) > 0).all()
     # Markers: at ICT vertices, named by their ids, exactly at the neutral vertex.
     marker_ids = marker_vertex_ids(model.marker_names)
     assert len(marker_ids) >= 150
@@ -185,12 +194,13 @@ def test_import_writes_a_valid_model_on_ict_vertices(
 def test_intraoral_pressure_puffs_the_cheeks_and_lips(
     imported: Path, ict_dir: Path
 ) -> None:
-    """The pressure actuator alone (activation 1, IctOptions.intraoral_pressure_pa)
+    """The pressure actuators alone (both at 1, IctOptions.intraoral_pressure_pa)
     pushes the cheeks beside the mouth forward, as much on both sides, and the
     forehead hardly."""
     model = read_bundle(imported)
     activations = np.zeros(len(model.muscle_names))
-    activations[model.muscle_names.index(INTRAORAL_PRESSURE)] = 1.0
+    for name in INTRAORAL_PRESSURES:
+        activations[model.muscle_names.index(name)] = 1.0
     request = pb.Forward(
         frames=[pb.ForwardInput(activations=activations.tolist(), jaw=[0.0, 0.0, 0.0])]
     )
@@ -315,7 +325,9 @@ def test_fit_shape_explains_the_expression(
         1 - fit["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 39 + 2 * len(ICT_MUSCLES) + 1  # + the pressure
+    assert len(fit["activations"]) == 39 + 2 * len(ICT_MUSCLES) + len(
+        INTRAORAL_PRESSURES
+    )
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 

@@ -154,6 +154,14 @@ AnatomySpec ReadAnatomySpec(const std::string& directory) {
   };
   spec.default_material = material_index(r.Get(root, "", "default_material"), "default_material");
 
+  auto side_of = [&r](const json& value, const std::string& path) {
+    const std::string side = r.String(value, path);
+    if (side == "left") return Side::kLeft;
+    if (side == "right") return Side::kRight;
+    if (side != "center") r.Error(path, "expected \"left\", \"right\" or \"center\"");
+    return Side::kCenter;
+  };
+
   // Muscles.
   const json& muscles = r.Get(root, "", "muscles");
   if (!muscles.is_array()) r.Error("muscles", "expected an array");
@@ -165,11 +173,7 @@ AnatomySpec ReadAnatomySpec(const std::string& directory) {
     muscle.name = r.String(r.Get(m, path, "name"), path + ".name");
     if (!muscle_names.insert(muscle.name).second)
       r.Error(path + ".name", "duplicate muscle name \"" + muscle.name + "\"");
-    const std::string side = r.String(r.Get(m, path, "side"), path + ".side");
-    if (side == "left") muscle.side = Side::kLeft;
-    else if (side == "right") muscle.side = Side::kRight;
-    else if (side == "center") muscle.side = Side::kCenter;
-    else r.Error(path + ".side", "expected \"left\", \"right\" or \"center\"");
+    muscle.side = side_of(r.Get(m, path, "side"), path + ".side");
     muscle.material = material_index(r.Get(m, path, "material"), path + ".material");
     muscle.sigma_max_pa = r.Positive(r.Get(m, path, "sigma_max_pa"), path + ".sigma_max_pa");
     if (m.contains("surface")) {
@@ -274,6 +278,7 @@ AnatomySpec ReadAnatomySpec(const std::string& directory) {
         r.Error(path + ".name", "duplicate muscle name \"" + pressure.name + "\"");
       pressure.max_pressure_pa =
           r.Positive(r.Get(pressures[i], path, "max_pressure_pa"), path + ".max_pressure_pa");
+      if (pressures[i].contains("side")) pressure.side = side_of(pressures[i]["side"], path + ".side");
       spec.pressures.push_back(pressure);
     }
   }

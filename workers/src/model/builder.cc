@@ -695,10 +695,17 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
   for (const PressureSpec& ps : spec.pressures) {
     v1::Muscle* muscle = bundle.add_muscles();
     muscle->set_name(ps.name);
-    muscle->set_side(v1::Muscle::SIDE_CENTER);
+    muscle->set_side(ToProto(ps.side));
     muscle->set_sigma_max_pa(ps.max_pressure_pa);
     muscle->set_material_id(spec.default_material);
-    for (int c : oral_triangles) muscle->add_pressure_triangles(c);
+    for (size_t t = 0; t < oral_triangles.size(); t += 3) {
+      const double x = (tg.nodes[oral_triangles[t]].x() + tg.nodes[oral_triangles[t + 1]].x() +
+                        tg.nodes[oral_triangles[t + 2]].x()) / 3.0;
+      if ((ps.side == Side::kLeft && x <= 0.0) || (ps.side == Side::kRight && x >= 0.0)) continue;
+      for (int k = 0; k < 3; ++k) muscle->add_pressure_triangles(oral_triangles[t + k]);
+    }
+    if (muscle->pressure_triangles_size() == 0)
+      Fail("anatomy.json: pressure " + ps.name + " has no oral triangles on its side");
   }
 
   // --- Markers on the skin -----------------------------------------------------

@@ -612,6 +612,28 @@ TEST(ModelBuilder, PressureActuatorsPushOnTheOralSurface) {
   EXPECT_GT(top / top_count, 1e-6);
   EXPECT_LT(bottom / bottom_count, -1e-6);
 
+  // A side takes the triangles on its side of x = 0: the box lies at x > 0.
+  {
+    nlohmann::json sided = anatomy;
+    sided["pressures"][0]["side"] = "left";
+    testing::WriteTestSpec(dir / "left", sided, obj);
+    const v1::ModelBundle l = BuildModel(ReadAnatomySpec((dir / "left").string()), options);
+    EXPECT_EQ(l.muscles(fibre_muscles).pressure_triangles_size(), air.pressure_triangles_size());
+    EXPECT_EQ(l.muscles(fibre_muscles).side(), v1::Muscle::SIDE_LEFT);
+    sided["pressures"][0]["side"] = "right";
+    testing::WriteTestSpec(dir / "right", sided, obj);
+    try {
+      BuildModel(ReadAnatomySpec((dir / "right").string()), options);
+      ADD_FAILURE();
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(std::string(e.what()).find("mouth_air has no oral triangles on its side"),
+                std::string::npos)
+          << e.what();
+    }
+    sided["pressures"][0]["side"] = "up";
+    testing::WriteTestSpec(dir / "up", sided, obj);
+    EXPECT_THROW(ReadAnatomySpec((dir / "up").string()), std::invalid_argument);
+  }
   // Pressures need an oral surface, and their names are the muscles' too.
   testing::WriteTestSpec(dir / "no_oral", anatomy, testing::TestSurfaceObj());
   try {

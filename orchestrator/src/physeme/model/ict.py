@@ -61,6 +61,7 @@ from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -151,8 +152,13 @@ def _template_landmarks() -> FloatArray:
 TEMPLATE_LANDMARKS: FloatArray = _template_landmarks()
 
 
-#: The name of the ICT face's intraoral pressure actuator (IctOptions.intraoral_pressure_pa).
-INTRAORAL_PRESSURE = "intraoral_pressure"
+#: The ICT face's intraoral pressure actuators (IctOptions.intraoral_pressure_pa): air in
+#: the left and in the right half of the mouth (a one-sided puff fills one buccal
+#: vestibule; both together are the whole mouth's pressure).
+INTRAORAL_PRESSURES: dict[str, Literal["left", "right"]] = {
+    "intraoral_pressure_l": "left",
+    "intraoral_pressure_r": "right",
+}
 
 
 class IctError(PhysemeError):
@@ -565,7 +571,7 @@ class IctOptions:
     zygoma above the free band slide on it and may leave it (one-sided supports on
     the bone's curvature), and the intraoral pressure pushes on the free surface
     between them; over the two-sided lips' backs alone that explained 0.03 more of
-    the pucker, 0.15 more of cheekPuff_L and 0.024 more of the shapes not tuned on.
+    the pucker, 0.175 more of cheekPuff_L and 0.026 more of the shapes not tuned on.
     (The lips alone one-sided: under 0.01 more of any shape.)"""
 
     #: Skin spacing at the lips and far from the mouth (it grows linearly between).
@@ -615,8 +621,10 @@ class IctOptions:
     #: jaws bulges and hollows); + "cheek_upper" 0.635 0.584 0.484 0.846; the cut
     #: rim's held walls sliding too: smile 0.595, stretch 0.509.
     #: With curved supports (the builder's default) and lift-off (below), as a
-    #: vestibule: "lip_backs" + "jaw_body" + "cheek_upper" (the default) 0.631 0.564
-    #: 0.497 0.859 | 0.547 (cheekPuff_L 0.445); + "cheek_band" 0.618 0.570 0.523
+    #: vestibule: "lip_backs" + "jaw_body" + "cheek_upper" (the default) 0.637 0.565
+    #: 0.496 0.856 | 0.554 (cheekPuff_L 0.463; one pressure for the whole mouth
+    #: instead of one per half: 0.631 0.564 0.497 0.859 | 0.547, cheekPuff_L 0.445);
+    #: with one pressure, + "cheek_band" 0.618 0.570 0.523
     #: 0.842 (cheekPuff_L 0.373); "lip_backs" alone, two-sided 0.624 0.560 0.471
     #: 0.860 | 0.523 (cheekPuff_L 0.291; the pressure's oral faces change the mesh).
     #: Meshes of the same spec built with other
@@ -635,8 +643,9 @@ class IctOptions:
     muscle_stress_by_prefix: dict[str, float] = field(default_factory=dict)
     #: The ICT muscles (:data:`ICT_MUSCLES`) added to the template's 39.
     extra_muscles: tuple[str, ...] = tuple(ICT_MUSCLES)
-    #: Peak intraoral pressure, Pa, of the pressure actuator on the mouth's free
-    #: inner surface (None: no actuator): the air that puffs the cheeks out.
+    #: Peak intraoral pressure, Pa, of the pressure actuators on the left and the
+    #: right half of the mouth's free inner surface (None: no actuators): the air
+    #: that puffs the cheeks out.
     intraoral_pressure_pa: float | None = 10000.0
     #: How far the eye caps sit behind the lid margins, mm.
     eye_cap_depth_mm: float = 4.0
@@ -1226,7 +1235,10 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         markers=marker_list,
         pressures=[]
         if options.intraoral_pressure_pa is None
-        else [Pressure(name=INTRAORAL_PRESSURE, max_pressure_pa=options.intraoral_pressure_pa)],
+        else [
+            Pressure(name=name, max_pressure_pa=options.intraoral_pressure_pa, side=side)
+            for name, side in INTRAORAL_PRESSURES.items()
+        ],
         sliding_lift_off=options.sliding_lift_off,
     )
     write_spec(out, spec, vertices, all_faces, regions)

@@ -65,6 +65,9 @@ class Pressure(BaseModel):
 
     name: str
     max_pressure_pa: float = Field(gt=0, description="Pressure at activation 1, Pa.")
+    #: The oral surface's x > 0 half (left), x < 0 half (right) or all of it: air in
+    #: one buccal vestibule or in the whole mouth.
+    side: Literal["left", "right", "center"] = "center"
 
 
 class Jaw(BaseModel):

@@ -31,7 +31,9 @@
 //     "markers": [{"name": "m001", "position": [x,y,z], "rigid": false}],  // optional
 //     "extra_bones": ["teeth.obj"],            // optional closed surfaces carried along
 //     "pressures": [{"name": "intraoral_pressure",  // optional pressure actuators on the
-//                    "max_pressure_pa": 3000}],     // oral group (unique among the muscles)
+//                    "max_pressure_pa": 3000,       // oral group (unique among the muscles),
+//                    "side": "left"}],              // its x > 0 half ("right": x < 0;
+//                                                   // "center", the default: all of it)
 //     "sliding_lift_off": false               // optional: the slide_* faces' flesh may
 //                                             // leave the bone (one-sided supports)
 //   }
@@ -109,10 +111,13 @@ struct MuscleSpec {
 };
 
 // A pressure actuator: the air in the mouth pushing on the oral surface, up to
-// max_pressure_pa at activation 1 (fem/pressure.h).
+// max_pressure_pa at activation 1 (fem/pressure.h): on the triangles whose
+// centroid has x > 0 (left), x < 0 (right) or on all of them (center), as air
+// in one buccal vestibule or in the whole mouth.
 struct PressureSpec {
   std::string name;
   double max_pressure_pa = 0;
+  Side side = Side::kCenter;
 };
 
 struct JawSpec {
