@@ -113,21 +113,16 @@ Eigen::Matrix3d SlidingJawForceSensitivity(const SlidingSupport& support, int i,
   // applied to a vector v is the difference of two (the pose is affine):
   // ṗ = J(X), Ṙ v = J(X + v) − J(X).
   const Eigen::Matrix3d p_dot = JawJacobian(jaw, theta, rest_i);
-  const bool curved = !support.curvatures.empty();
   std::array<Eigen::Matrix3d, 3> axis_dot;  // Columns j: J(X + e_j) − J(X).
-  if (curved)
-    for (int j = 0; j < 3; ++j)
-      axis_dot[j] = JawJacobian(jaw, theta, rest_i + Eigen::Vector3d::Unit(j)) - p_dot;
-  const Eigen::Matrix3d n_dot = curved ? Eigen::Matrix3d::Zero()
-                                       : Eigen::Matrix3d(JawJacobian(jaw, theta, rest_i + n0) - p_dot);
+  for (int j = 0; j < 3; ++j)
+    axis_dot[j] = JawJacobian(jaw, theta, rest_i + Eigen::Vector3d::Unit(j)) - p_dot;
   Eigen::Matrix3d out;
   for (int c = 0; c < 3; ++c) {
-    Eigen::Vector3d normal_dot = n_dot.col(c);
+    Eigen::Matrix3d rotation_dot;  // ∂R/∂θ_c.
+    for (int j = 0; j < 3; ++j) rotation_dot.col(j) = axis_dot[j].col(c);
+    const Eigen::Vector3d normal_dot = rotation_dot * n0;
     Eigen::Matrix3d curvature_dot = Eigen::Matrix3d::Zero();
-    if (curved) {
-      Eigen::Matrix3d rotation_dot;
-      for (int j = 0; j < 3; ++j) rotation_dot.col(j) = axis_dot[j].col(c);
-      normal_dot = rotation_dot * n0;
+    if (!support.curvatures.empty()) {
       const Eigen::Matrix3d half =
           rotation_dot * support.curvatures[i] * jaw_pose.linear().transpose();
       curvature_dot = half + half.transpose();

@@ -556,19 +556,17 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
       num_nodes, {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()});
   std::vector<std::array<double, 2>> slide_area(num_nodes, {0.0, 0.0});
   std::vector<double> boundary_area(num_nodes, 0.0);
-  // Per node and bone, the area-weighted normal of all its faces on that bone
-  // (held or sliding): the surface the sliding supports' curvature is fitted to.
-  std::vector<std::array<Eigen::Vector3d, 2>> bone_normal(
-      num_nodes, {Eigen::Vector3d::Zero(), Eigen::Vector3d::Zero()});
-  auto add_bone = [&](const std::array<int, 3>& tri, int bone) {
-    const Eigen::Vector3d a = tg.nodes[tri[0]], b = tg.nodes[tri[1]], c = tg.nodes[tri[2]];
-    const Eigen::Vector3d cross = (b - a).cross(c - a);  // Outward: into the bone.
-    for (int n : tri) bone_normal[n][bone] += cross;
+  // Per bone and node, the area-weighted normal of all the node's faces on that
+  // bone (held or sliding; zero off it): the surface the sliding supports'
+  // curvature is fitted to.
+  std::array<std::vector<Eigen::Vector3d>, 2> bone_normals;
+  for (auto& normals : bone_normals) normals.assign(num_nodes, Eigen::Vector3d::Zero());
+  // `cross`: the face's (b − a) × (c − a), outward: into the bone.
+  auto add_bone = [&](const std::array<int, 3>& tri, int bone, const Eigen::Vector3d& cross) {
+    for (int n : tri) bone_normals[bone][n] += cross;
   };
-  auto add_sliding = [&](const std::array<int, 3>& tri, int bone) {
-    add_bone(tri, bone);
-    const Eigen::Vector3d a = tg.nodes[tri[0]], b = tg.nodes[tri[1]], c = tg.nodes[tri[2]];
-    const Eigen::Vector3d cross = (b - a).cross(c - a);  // Outward: into the bone.
+  auto add_sliding = [&](const std::array<int, 3>& tri, int bone, const Eigen::Vector3d& cross) {
+    add_bone(tri, bone, cross);
     for (int n : tri) {
       slide_normal[n][bone] += cross;
       slide_area[n][bone] += cross.norm() / 6.0;
@@ -576,15 +574,13 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
   };
   for (const auto& [key, value] : open) {
     if (value.second != 1) continue;
-    {
-      const auto& t = value.first;
-      const Eigen::Vector3d a = tg.nodes[t[0]], b = tg.nodes[t[1]], c = tg.nodes[t[2]];
-      for (int n : t) boundary_area[n] += (b - a).cross(c - a).norm() / 6.0;
-    }
+    const auto& tri = value.first;
+    const Eigen::Vector3d cross =
+        (tg.nodes[tri[1]] - tg.nodes[tri[0]]).cross(tg.nodes[tri[2]] - tg.nodes[tri[0]]);
+    for (int n : tri) boundary_area[n] += cross.norm() / 6.0;
     auto region = tg.face_region.find(key);
     if (region == tg.face_region.end())
       throw std::runtime_error("TetGen left a boundary face without its region marker");
-    const auto& tri = value.first;
     switch (region->second) {
       case Region::kSkin:
         for (int c : tri) bundle.add_skin_triangles(c);
@@ -598,17 +594,17 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
         break;
       case Region::kBoneFixed:
         for (int c : tri) fixed[c] = 1;
-        add_bone(tri, 0);
+        add_bone(tri, 0, cross);
         break;
       case Region::kBoneJaw:
         for (int c : tri) jaw[c] = 1;
-        add_bone(tri, 1);
+        add_bone(tri, 1, cross);
         break;
       case Region::kSlideFixed:
-        add_sliding(tri, 0);
+        add_sliding(tri, 0, cross);
         break;
       case Region::kSlideJaw:
-        add_sliding(tri, 1);
+        add_sliding(tri, 1, cross);
         break;
     }
   }
@@ -616,9 +612,6 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     if (fixed[n]) bundle.add_fixed_nodes(n);
     else if (jaw[n]) bundle.add_jaw_nodes(n);
   }
-  std::array<std::vector<Eigen::Vector3d>, 2> bone_normals;  // Per bone, per node.
-  for (int bone = 0; bone < 2; ++bone)
-    for (int n = 0; n < num_nodes; ++n) bone_normals[bone].push_back(bone_normal[n][bone]);
   // A node on both bones' sliding faces slides on the one with more of its area;
   // held nodes (fixed or jaw) do not slide.
   for (int n = 0; n < num_nodes; ++n) {

@@ -242,7 +242,6 @@ void ValidateBundle(const v1::ModelBundle& b) {
           for (int k = 0; k < 3; ++k) s(r, k) = b.slide_curvatures(9 * i + 3 * r + k);
         const double scale = 1.0 + s.norm();
         const Eigen::Vector3d n(nx, ny, nz);
-        if (!s.allFinite()) continue;
         if ((s - s.transpose()).norm() > 1e-9 * scale)
           c.Fail("slide_curvatures[" + std::to_string(i) + "]", "is not symmetric");
         else if ((s * n).norm() > 1e-6 * scale)

@@ -25,8 +25,8 @@ Region = Literal["skin", "bone_fixed", "bone_jaw", "cavity", "slide_fixed", "sli
 #: Regions of the flesh's surface, in the builder's codes: skin; held by the skull
 #: (bone_fixed) or the mandible (bone_jaw); free (cavity); sliding on the skull
 #: (slide_fixed) or the mandible (slide_jaw): the flesh moves along the bone there,
-#: neither into it nor away from it (the lips over the teeth, the cheek over the
-#: masseter); free and facing the air in the mouth (oral): the spec's pressures
+#: never into it and away from it only with sliding_lift_off (the lips over the
+#: teeth, the cheek over the masseter); free and facing the air in the mouth (oral): the spec's pressures
 #: push on it.
 REGIONS: tuple[Region, ...] = (
     "skin",
