@@ -68,7 +68,7 @@ def test_bad_requests_are_refused_with_the_reason() -> None:
     j = np.zeros((2, 3))
     with pytest.raises(PhysemeError, match="frame rate"):
         build_forward_request(a, j, mode=ForwardMode.BACKWARD_EULER)
-    with pytest.raises(PhysemeError, match=r"\[0, 1\]"):
+    with pytest.raises(PhysemeError, match=r"\[-1, 1\]"):
         build_forward_request(a + 2.0, j)
     with pytest.raises(PhysemeError, match="jaw must be"):
         build_forward_request(a, np.zeros((3, 3)))

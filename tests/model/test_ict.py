@@ -43,21 +43,12 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.25]; "
-    "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw 6 of the "
-    "target's ~20 mm at the chin, the saturated orbicularis unable to close the lips over "
-    "more [0.33]",
-    "mouthPucker": "the lips come forward a fraction of the target's 8-10 mm with the "
-    "orbicularis saturated: the ring, tightening around the dental arch, draws the upper "
-    "lip's centre back, and the protrusion comes only from the squeezed lips bulging and "
-    "leaving the teeth (one-sided supports: +0.03; 3x the orbicularis' stress: +0.03) "
-    "[0.50]",
-    "mouthSmile_L": "the corner moves out 11 mm and back 6 where the target moves out 7 "
-    "and back 9 (along the dental arch; supports that follow the arch's curvature do not "
-    "change that), and the cheek beside the cut rim rises 4-5 mm in the target, 1-3 in "
-    "the fit [0.64]",
-    "mouthStretch_L": "the corner moves back 4-5 of the target's 6-7 mm (the arch again) "
-    "and the lower cheek beside it sinks 2 mm where the target's stays [0.56]",
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.36]; "
+    "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw less than "
+    "the target, the saturated orbicularis unable to close the lips over more [0.44]",
+    "mouthStretch_L": "the corner moves back less than the target's 6-7 mm with the left "
+    "orbicularis fully relaxed (-0.4, its resting tone): the lips resist lengthening "
+    "[0.69]",
 }
 
 
@@ -137,6 +128,20 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         zip(model.muscle_names, counts, strict=True)
     )
     assert (counts[fibre:] == 0).all()
+    # The muscles carry their resting tone, the orbicularis oris and its incisivi
+    # (which hold the lips closed at rest) the most, the pressures none: a muscle may
+    # relax below its tone, down to −tone, and contract up to 1 − tone.
+    options = IctOptions()
+    lips = [n.startswith(("orbicularis_oris", "incisivus")) for n in fibre_muscles]
+    assert sum(lips) == 12
+    tones = np.where(
+        lips, options.rest_tone_by_prefix["orbicularis_oris"], options.rest_tone
+    )
+    assert tones.min() > 0 and tones.max() > tones.min()
+    np.testing.assert_array_equal(model.rest_tones[:fibre], tones)
+    np.testing.assert_array_equal(model.rest_tones[fibre:], 0.0)
+    np.testing.assert_allclose(model.activation_lower, -model.rest_tones)
+    np.testing.assert_allclose(model.activation_upper, 1.0 - model.rest_tones)
     # Each pressure pushes on its own half of the mouth's free inner surface.
     for name, sign in zip(INTRAORAL_PRESSURES, (1.0, -1.0), strict=True):
         muscle = model.proto.muscles[model.muscle_names.index(name)]
@@ -239,11 +244,14 @@ def test_fit_recovers_a_shape_the_model_made(
     imported: Path, ict_dir: Path, tmp_path: Path
 ) -> None:
     """A target the model can reach exactly (its own forward simulation at known
-    activations and jaw, written on the ICT topology) is fitted to a fraction of a mm."""
+    activations and jaw, written on the ICT topology; one muscle relaxed below its
+    resting tone) is fitted to a fraction of a mm."""
     model = read_bundle(imported)
     activations = np.zeros(len(model.muscle_names))
     activations[model.muscle_names.index("zygomaticus_major_l")] = 0.6
     activations[model.muscle_names.index("orbicularis_oris_peripheral_lower_r")] = 0.4
+    relaxed = model.muscle_names.index("depressor_anguli_oris_l")
+    activations[relaxed] = 0.5 * model.activation_lower[relaxed]
     jaw = np.array([np.radians(6.0), 0.0, 0.0])
     request = pb.Forward(
         frames=[pb.ForwardInput(activations=activations.tolist(), jaw=jaw.tolist())]

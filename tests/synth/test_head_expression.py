@@ -90,3 +90,14 @@ def test_expression_adds_and_clamps() -> None:
         add_expression(speech, torch.zeros(4))
     with pytest.raises(ValueError, match="gain"):
         add_expression(speech, smile, torch.ones(3))
+
+
+def test_expression_clamps_to_each_muscles_range() -> None:
+    """A muscle with a resting tone t may relax to −t and contract to 1 − t."""
+    speech = torch.tensor([[0.1, 0.5, 0.9], [0.0, 0.2, 0.95]])
+    relax = torch.tensor([-0.3, -0.4, 0.2])
+    tone = torch.tensor([0.2, 0.0, 0.1])
+    out = add_expression(speech, relax, lower=-tone, upper=1.0 - tone)
+    torch.testing.assert_close(out, torch.tensor([[-0.2, 0.1, 0.9], [-0.2, 0.0, 0.9]]))
+    with pytest.raises(ValueError, match="lower and upper"):
+        add_expression(speech, relax, lower=torch.zeros(2), upper=torch.ones(3))

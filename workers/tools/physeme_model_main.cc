@@ -134,8 +134,12 @@ int Info(const std::vector<std::string>& positional, bool json) {
             << "), max distance to skin " << info.max_marker_distance_mm << " mm; landmarks "
             << info.landmarks << "\n"
             << "  muscles " << info.muscles << ":\n";
-  for (const auto& [name, count] : info.tets_per_muscle)
-    text << "    " << name << ": " << count << " tets\n";
+  for (const auto& [name, count] : info.tets_per_muscle) {
+    text << "    " << name << ": " << count << " tets";
+    if (const auto tone = info.rest_tones.find(name); tone != info.rest_tones.end())
+      text << ", resting tone " << tone->second;
+    text << "\n";
+  }
   for (const auto& [name, count] : info.triangles_per_pressure)
     text << "    " << name << ": pressure actuator on " << count << " triangles\n";
   Emit(text.str());

@@ -94,10 +94,12 @@ export class PhysemesView {
         const muscles = item.activations[0]?.length ?? 0;
         const times = item.activations.map((_, i) => i / item.rate_hz);
         const series = [];
+        let lowest = 0;  // Below 0: a muscle relaxing below its resting tone.
         for (let m = 0; m < muscles; m += 1) {
           series.push({ x: times, y: item.activations.map((row) => row[m]) });
+          for (const row of item.activations) lowest = Math.min(lowest, row[m]);
         }
-        linePlot(canvas, { series, xLabel: 's', yLabel: 'activation', yRange: [0, 1] });
+        linePlot(canvas, { series, xLabel: 's', yLabel: 'activation', yRange: [lowest, 1] });
       }
     } catch (error) {
       this.onError(error);

@@ -212,9 +212,16 @@ export class Viewer {
     const F = manifest.frame_count;
     const times = Array.from({ length: F }, (_, f) => f / manifest.rate_hz);
     // The most active muscles only (a full face has dozens; ten lines stay readable).
+    // A muscle with a resting tone may relax below it (a negative activation): the
+    // peak is the largest |activation| and the axis reaches down to the lowest.
+    let lowest = 0;
     const peaks = manifest.muscles.map((name, m) => {
       let peak = 0;
-      for (let f = 0; f < F; f += 1) peak = Math.max(peak, activations[f * M + m]);
+      for (let f = 0; f < F; f += 1) {
+        const a = activations[f * M + m];
+        peak = Math.max(peak, Math.abs(a));
+        lowest = Math.min(lowest, a);
+      }
       return { name, m, peak };
     });
     peaks.sort((a, b) => b.peak - a.peak);
@@ -229,7 +236,7 @@ export class Viewer {
       xLabel: 'time (s)',
       yLabel: 'activation',
       xRange: [0, Math.max(times[F - 1], 1 / manifest.rate_hz)],
-      yRange: [0, Math.max(0.05, ...peaks.map((p) => p.peak)) * 1.05],
+      yRange: [lowest * 1.05, Math.max(0.05, ...peaks.map((p) => p.peak)) * 1.05],
       spans: manifest.phones.map((p) => ({ start: p.start_s, end: p.end_s, label: p.label })),
       playhead: this.frame / manifest.rate_hz,
     });

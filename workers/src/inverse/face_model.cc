@@ -22,12 +22,25 @@ bool JawLimits::IsValid(std::string* why) const {
 
 FaceModel::FaceModel(mesh::TetMesh mesh, fem::Materials materials, fem::JawFrame jaw,
                      JawLimits limits, std::vector<markers::EmbeddedMarker> marker_list,
-                     fem::SlidingSupport sliding, fem::PressureLoads pressures)
+                     fem::SlidingSupport sliding, fem::PressureLoads pressures,
+                     Eigen::VectorXd rest_tones)
     : mesh_(std::make_unique<mesh::TetMesh>(std::move(mesh))), limits_(limits) {
   std::string why;
   if (!limits_.IsValid(&why)) throw std::invalid_argument("FaceModel: " + why);
   assembler_ = std::make_unique<fem::Assembler>(*mesh_, std::move(materials), jaw,
                                                 std::move(sliding), std::move(pressures));
+  const int actuators = assembler_->num_muscles();
+  if (rest_tones.size() == 0) rest_tones = Eigen::VectorXd::Zero(actuators);
+  if (rest_tones.size() != actuators)
+    throw std::invalid_argument("FaceModel: " + std::to_string(rest_tones.size()) +
+                                " resting tones for " + std::to_string(actuators) + " actuators");
+  for (int m = 0; m < actuators; ++m)
+    if (!(rest_tones(m) >= 0.0 && rest_tones(m) < 1.0))
+      throw std::invalid_argument("FaceModel: actuator " + std::to_string(m) +
+                                  "'s resting tone " + std::to_string(rest_tones(m)) +
+                                  " is not in [0, 1)");
+  activation_lower_ = Eigen::VectorXd::Zero(actuators) - rest_tones;  // +0, not −0, at no tone.
+  activation_upper_ = Eigen::VectorXd::Ones(actuators) - rest_tones;
   markers_ = markers::MarkerSet::Create(std::move(marker_list), mesh_->num_nodes());
   if (markers_.size() == 0) throw std::invalid_argument("FaceModel: the model has no markers");
 }
@@ -43,6 +56,8 @@ FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
     materials.regions.push_back(p);
   }
   fem::PressureLoads pressures;
+  Eigen::VectorXd rest_tones(bundle.muscles_size());
+  for (int i = 0; i < bundle.muscles_size(); ++i) rest_tones(i) = bundle.muscles(i).rest_tone();
   for (const v1::Muscle& m : bundle.muscles()) {
     if (m.pressure_triangles_size() > 0) {
       fem::PressureLoad load;
@@ -107,7 +122,7 @@ FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
       sliding.curvatures.push_back(Eigen::Map<const Eigen::Matrix<double, 3, 3, Eigen::RowMajor>>(
           bundle.slide_curvatures().data() + 9 * i));
   return FaceModel(std::move(mesh), std::move(materials), jaw, limits, std::move(list),
-                   std::move(sliding), std::move(pressures));
+                   std::move(sliding), std::move(pressures), std::move(rest_tones));
 }
 
 }  // namespace physeme::inverse

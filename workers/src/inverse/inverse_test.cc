@@ -165,10 +165,12 @@ MarkerPoints MakeMarkerPoints(const mesh::TetMesh& coarse) {
   return mp;
 }
 
-FaceModel MakeModel(mesh::TetMeshInput input, const MarkerPoints& points) {
+FaceModel MakeModel(mesh::TetMeshInput input, const MarkerPoints& points,
+                    Eigen::VectorXd rest_tones = {}) {
   mesh::TetMesh m = mesh::TetMesh::Create(std::move(input));
   auto embedded = markers::EmbedPoints(m.rest_positions(), m.surface_triangles(), points.points, points.rigid);
-  return FaceModel(std::move(m), TestMaterials(), TestJaw(), TestLimits(), std::move(embedded));
+  return FaceModel(std::move(m), TestMaterials(), TestJaw(), TestLimits(), std::move(embedded), {},
+                   {}, std::move(rest_tones));
 }
 
 // A smooth "speech-like" truth: activations in [0.05, 0.45], jaw opening
@@ -603,6 +605,66 @@ TEST_F(InverseTest, CoordinatesHeldOnTheirBoundsDoNotSlowLm) {
   EXPECT_LT(with, without);
 }
 
+// Muscles 0 and 1 with a resting tone of 0.2: frames where muscle 0 relaxes
+// below its tone (a < 0) are recovered exactly; a target that asks for more
+// relaxation than the tone, or more contraction than 1 − tone, holds the
+// activation on −0.2 and 0.8. The same frames on the model without tone fit
+// worse: muscle 0 stays on 0.
+TEST_F(InverseTest, RestingToneLetsAMuscleRelaxWithinItsRange) {
+  Eigen::VectorXd tones = Eigen::VectorXd::Zero(kMuscles);
+  tones(0) = tones(1) = 0.2;
+  const FaceModel toned = MakeModel(coarse_input_, points_, tones);
+  EXPECT_TRUE(toned.activation_lower().isApprox(-tones));
+  EXPECT_TRUE(toned.activation_upper().isApprox(Eigen::VectorXd::Ones(kMuscles) - tones));
+  EXPECT_EQ(ShardSolver::RestState(toned).activations, Eigen::VectorXd::Zero(kMuscles));
+  EXPECT_TRUE((coarse_.activation_lower().array() == 0.0).all());
+
+  const int frames = 4;
+  Truth truth = MakeTruth(frames);
+  for (int f = 0; f < frames; ++f) truth.a[f](0) = -0.04 - 0.015 * f;  // −0.04 … −0.085.
+  const std::vector<MarkerFrame> targets = Simulate(toned, truth);
+  InverseOptions options;
+  options.small_activation_weight = 0.0;
+  auto run = [&](const FaceModel& model, const std::vector<MarkerFrame>& t) {
+    ShardSolver solver(model, options);
+    std::vector<FrameResult> out;
+    solver.Run(t, std::nullopt, [&](const FrameResult& r) {
+      out.push_back(r);
+      return true;
+    });
+    return out;
+  };
+  const std::vector<FrameResult> fit = run(toned, targets);
+  const std::vector<FrameResult> untoned = run(coarse_, targets);
+  ASSERT_EQ(fit.size(), static_cast<size_t>(frames));
+  for (int f = 0; f < frames; ++f) {
+    EXPECT_EQ(fit[f].status, FrameStatus::kConverged) << f << ": " << fit[f].message;
+    // The equilibria's tolerance: a relaxed fibre pushes, its projected
+    // stiffness drops the push's part and Newton converges linearly.
+    EXPECT_LT((fit[f].activations - truth.a[f]).cwiseAbs().maxCoeff(), 5e-3) << f;
+    EXPECT_LT(fit[f].marker_rms_mm, 0.02) << f;
+    EXPECT_EQ(untoned[f].activations(0), 0.0) << f;
+    EXPECT_GT(untoned[f].marker_rms_mm, 10.0 * fit[f].marker_rms_mm) << f;
+  }
+  std::printf("  relaxed below tone: RMS %.4f mm with the tone, %.3f mm without\n",
+              fit.back().marker_rms_mm, untoned.back().marker_rms_mm);
+
+  // Past the range: muscle 0 at −0.36 and muscle 1 at 0.95, extrapolated
+  // linearly from the frames at (a0, a1) = (−0.08, 0.6) and (0, 0.5).
+  Truth near, nearer;
+  near.a = {truth.a[0]};
+  near.theta = {truth.theta[0]};
+  near.a[0](0) = -0.08;
+  near.a[0](1) = 0.6;
+  nearer = near;
+  nearer.a[0](0) = 0.0;
+  nearer.a[0](1) = 0.5;
+  const MarkerFrame at = Simulate(toned, near)[0], step = Simulate(toned, nearer)[0] - at;
+  const FrameResult held = run(toned, {MarkerFrame(at - 3.5 * step)})[0];
+  EXPECT_EQ(held.activations(0), -0.2);
+  EXPECT_EQ(held.activations(1), 0.8);
+}
+
 TEST_F(InverseTest, HeadMotionIsRemovedBeforeTheFit) {
   const Truth truth = MakeTruth(3);
   const std::vector<MarkerFrame> model_frames = Simulate(coarse_, truth);
@@ -791,6 +853,11 @@ TEST_F(InverseTest, BadInputThrows) {
   state = solver.state();
   state.x(0, 0) = kNaN;
   EXPECT_THROW(solver.Reset(state), std::invalid_argument);
+  for (const Eigen::VectorXd& tones :
+       {Eigen::VectorXd(Eigen::VectorXd::Constant(kMuscles - 1, 0.1)),
+        Eigen::VectorXd(Eigen::VectorXd::Constant(kMuscles, 1.0)),
+        Eigen::VectorXd(Eigen::VectorXd::Constant(kMuscles, -0.1))})
+    EXPECT_THROW(MakeModel(CoarseInput(), points_, tones), std::invalid_argument);
   JawLimits bad_limits;
   bad_limits.rest(0) = 1.0;
   EXPECT_THROW(FaceModel(mesh::TetMesh::Create(CoarseInput()), TestMaterials(), TestJaw(),

@@ -548,7 +548,7 @@ ShardSolver::~ShardSolver() = default;
 
 InverseState ShardSolver::RestState(const FaceModel& model) {
   InverseState s;
-  s.activations = Eigen::VectorXd::Zero(model.num_muscles());
+  s.activations = Eigen::VectorXd::Zero(model.num_muscles());  // The rest state.
   s.jaw = model.jaw_limits().rest;
   s.x = model.mesh().rest_positions();
   solve::QuasistaticSolver solver(model.assembler());
@@ -568,7 +568,8 @@ void ShardSolver::Reset(const InverseState& state) {
   mesh::CheckPositions(model_.mesh(), state.x, "InverseState.x");
   impl_->refresh = true;
   impl_->radius = 0.0;
-  state_.activations = state.activations.cwiseMax(0.0).cwiseMin(1.0);
+  state_.activations =
+      state.activations.cwiseMax(model_.activation_lower()).cwiseMin(model_.activation_upper());
   state_.jaw = state.jaw.cwiseMax(model_.jaw_limits().lower).cwiseMin(model_.jaw_limits().upper);
   state_.x = state.x;
   impl_->solver->WarmStart(state_.activations, state_.jaw, state_.x);
@@ -694,8 +695,8 @@ FrameResult ShardSolver::SolveFrameOnce(const MarkerFrame& observed, JacobianPol
     evaluation.set_secant_metric(std::move(metric));
   }
   Eigen::VectorXd lower(n + 3), upper(n + 3);
-  lower << Eigen::VectorXd::Zero(n), limits.lower;
-  upper << Eigen::VectorXd::Ones(n), limits.upper;
+  lower << model_.activation_lower(), limits.lower;
+  upper << model_.activation_upper(), limits.upper;
   const Eigen::Vector3d lever(options_.jaw_lever_mm, 1000.0, 1000.0);
 
   ceres::Solver::Options so;
@@ -733,8 +734,8 @@ FrameResult ShardSolver::SolveFrameOnce(const MarkerFrame& observed, JacobianPol
     problem.AddParameterBlock(a.data(), n);
     problem.AddParameterBlock(theta.data(), 3);
     for (int i = 0; i < n; ++i) {
-      problem.SetParameterLowerBound(a.data(), i, 0.0);
-      problem.SetParameterUpperBound(a.data(), i, 1.0);
+      problem.SetParameterLowerBound(a.data(), i, lower(i));
+      problem.SetParameterUpperBound(a.data(), i, upper(i));
     }
     for (int k = 0; k < 3; ++k) {
       problem.SetParameterLowerBound(theta.data(), k, limits.lower(k));

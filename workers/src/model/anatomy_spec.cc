@@ -176,6 +176,11 @@ AnatomySpec ReadAnatomySpec(const std::string& directory) {
     muscle.side = side_of(r.Get(m, path, "side"), path + ".side");
     muscle.material = material_index(r.Get(m, path, "material"), path + ".material");
     muscle.sigma_max_pa = r.Positive(r.Get(m, path, "sigma_max_pa"), path + ".sigma_max_pa");
+    if (m.contains("rest_tone")) {
+      muscle.rest_tone = r.Number(m["rest_tone"], path + ".rest_tone");
+      if (!(muscle.rest_tone >= 0.0 && muscle.rest_tone < 1.0))
+        r.Error(path + ".rest_tone", "a resting tone must be in [0, 1)");
+    }
     if (m.contains("surface")) {
       const std::string file = r.String(m["surface"], path + ".surface");
       TriangleSurface surface = read_obj(file, false);

@@ -682,6 +682,7 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     muscle->set_tet_count(tets_per_muscle[m]);
     muscle->set_radius_m(ms.radius_mm * kMetresPerMm);
     muscle->set_fiber_count(static_cast<int>(ms.fibers.size()));
+    muscle->set_rest_tone(ms.rest_tone);
   }
   if (!spec.pressures.empty() && oral_triangles.empty())
     Fail("anatomy.json: pressures push on the oral group of the surface, which is empty");

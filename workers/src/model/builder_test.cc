@@ -552,19 +552,89 @@ TEST(ModelBuilder, SlidingRegionsGiveFreeNodesThatStayOnTheBone) {
   fs::remove_all(dir);
 }
 
+// The test spec with the slot's walls as the oral surface and a pressure
+// actuator, "mouth_air", of up to 2 kPa on them; Build writes it and builds it
+// with `options` (~3000 tets).
+struct MouthAirSpec {
+  std::string obj = [] {
+    std::string o = testing::TestSurfaceObj();
+    o.replace(o.find("g cavity"), 8, "g oral");
+    return o;
+  }();
+  nlohmann::json anatomy = [] {
+    nlohmann::json a = testing::TestAnatomyJson();
+    a["pressures"] = {{{"name", "mouth_air"}, {"max_pressure_pa", 2000.0}}};
+    return a;
+  }();
+
+  BuildOptions options = [] {
+    BuildOptions o;
+    o.target_tets = 3000;
+    return o;
+  }();
+
+  v1::ModelBundle Build(const fs::path& dir) const {
+    testing::WriteTestSpec(dir, anatomy, obj);
+    return BuildModel(ReadAnatomySpec(dir.string()), options);
+  }
+};
+
+// A muscle's resting tone travels from the spec to the bundle, its info and the
+// inverse's activation range; a tone outside [0, 1) is refused in the spec and in
+// the bundle, and a pressure actuator has none.
+TEST(ModelBuilder, RestingTonesSetTheActivationRange) {
+  const fs::path dir = testing::TempDir("tone");
+  MouthAirSpec spec;
+  nlohmann::json& anatomy = spec.anatomy;
+  const std::string& obj = spec.obj;
+  anatomy["muscles"][0]["rest_tone"] = 0.15;
+  const v1::ModelBundle b = spec.Build(dir / "spec");
+  const int fibre_muscles = static_cast<int>(anatomy["muscles"].size());
+  EXPECT_DOUBLE_EQ(b.muscles(0).rest_tone(), 0.15);
+  for (int m = 1; m <= fibre_muscles; ++m) EXPECT_EQ(b.muscles(m).rest_tone(), 0.0) << m;
+  const BundleInfo info = ComputeBundleInfo(b);
+  ASSERT_EQ(info.rest_tones.size(), 1u);
+  EXPECT_DOUBLE_EQ(info.rest_tones.at(b.muscles(0).name()), 0.15);
+  const inverse::FaceModel model = inverse::FaceModel::FromBundle(b);
+  EXPECT_DOUBLE_EQ(model.activation_lower()(0), -0.15);
+  EXPECT_DOUBLE_EQ(model.activation_upper()(0), 0.85);
+  EXPECT_EQ(model.activation_lower()(fibre_muscles), 0.0);
+  EXPECT_EQ(model.activation_upper()(fibre_muscles), 1.0);
+
+  v1::ModelBundle bad = b;
+  bad.mutable_muscles(fibre_muscles)->set_rest_tone(0.1);
+  try {
+    ValidateBundle(bad);
+    ADD_FAILURE() << "a pressure actuator with a tone passed";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("a pressure actuator has no resting tone"),
+              std::string::npos) << e.what();
+  }
+  for (const double tone : {1.0, -0.1}) {
+    bad = b;
+    bad.mutable_muscles(0)->set_rest_tone(tone);
+    EXPECT_THROW(ValidateBundle(bad), std::invalid_argument) << tone;
+    anatomy["muscles"][0]["rest_tone"] = tone;
+    testing::WriteTestSpec(dir / "bad", anatomy, obj);
+    try {
+      ReadAnatomySpec((dir / "bad").string());
+      ADD_FAILURE() << "a spec with rest_tone " << tone << " passed";
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(std::string(e.what()).find("muscles[0].rest_tone"), std::string::npos) << e.what();
+    }
+  }
+}
+
 // The slot's walls face the air in the mouth (oral) and a pressure actuator pushes
 // on them: it comes after the muscles, its triangles cover the walls, and in a
 // solve it widens the slot (the walls move out of it, into the flesh).
 TEST(ModelBuilder, PressureActuatorsPushOnTheOralSurface) {
   const fs::path dir = testing::TempDir("pressure");
-  std::string obj = testing::TestSurfaceObj();
-  obj.replace(obj.find("g cavity"), 8, "g oral");
-  nlohmann::json anatomy = testing::TestAnatomyJson();
-  anatomy["pressures"] = {{{"name", "mouth_air"}, {"max_pressure_pa", 2000.0}}};
-  testing::WriteTestSpec(dir / "spec", anatomy, obj);
-  BuildOptions options;
-  options.target_tets = 3000;
-  const v1::ModelBundle b = BuildModel(ReadAnatomySpec((dir / "spec").string()), options);
+  MouthAirSpec spec;
+  nlohmann::json& anatomy = spec.anatomy;
+  const std::string& obj = spec.obj;
+  const BuildOptions& options = spec.options;
+  const v1::ModelBundle b = spec.Build(dir / "spec");
   const int fibre_muscles = static_cast<int>(anatomy["muscles"].size());
   ASSERT_EQ(b.muscles_size(), fibre_muscles + 1);
   const v1::Muscle& air = b.muscles(fibre_muscles);

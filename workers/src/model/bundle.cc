@@ -185,6 +185,10 @@ void ValidateBundle(const v1::ModelBundle& b) {
     if (muscle.material_id() < 0 || muscle.material_id() >= b.materials_size())
       c.Fail(field + ".material_id", "out of range");
     const bool pressure = muscle.pressure_triangles_size() > 0;
+    if (!(muscle.rest_tone() >= 0.0 && muscle.rest_tone() < 1.0))
+      c.Fail(field + ".rest_tone", std::to_string(muscle.rest_tone()) + " is not in [0, 1)");
+    if (pressure && muscle.rest_tone() != 0.0)
+      c.Fail(field + ".rest_tone", "a pressure actuator has no resting tone");
     if (pressure) {
       c.Multiple(muscle.pressure_triangles(), 3, field + ".pressure_triangles");
       c.Indices(muscle.pressure_triangles(), 0, num_nodes, field + ".pressure_triangles", "nodes");

@@ -68,6 +68,7 @@ BundleInfo ComputeBundleInfo(const v1::ModelBundle& b) {
       info.triangles_per_pressure[muscle.name()] = muscle.pressure_triangles_size() / 3;
     else
       info.tets_per_muscle[muscle.name()] = 0;
+    if (muscle.rest_tone() > 0.0) info.rest_tones[muscle.name()] = muscle.rest_tone();
   }
   info.quality_bound = b.build().quality();
   info.min_dihedral_deg = 180;
@@ -122,7 +123,8 @@ std::string BundleInfoJson(const BundleInfo& info, const std::string& sha256) {
       {"volume_cm3", info.volume_cm3},
       {"max_marker_distance_mm", info.max_marker_distance_mm},
       {"tets_per_muscle", info.tets_per_muscle},
-      {"triangles_per_pressure", info.triangles_per_pressure}};
+      {"triangles_per_pressure", info.triangles_per_pressure},
+      {"rest_tones", info.rest_tones}};
   if (!sha256.empty()) j["sha256"] = sha256;
   return j.dump(2);
 }

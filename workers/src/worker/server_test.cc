@@ -238,6 +238,43 @@ TEST_F(LoadModelTest, CorruptBundlesAreInvalidArgumentsAndKeepTheOldModel) {
   EXPECT_EQ(server.model()->sha256, good.sha256);
 }
 
+// Each activation of a Forward frame lies in its muscle's range: [0, 1], or
+// [−t, 1 − t] for a muscle with resting tone t; outside it the request is an
+// INVALID_ARGUMENT naming the frame, the muscle and the range.
+TEST_F(LoadModelTest, ForwardActivationsLieInEachMusclesRange) {
+  model::LoadedBundle loaded = model::ReadBundle((*dir_ / "bundle").string());
+  loaded.bundle.mutable_muscles(0)->set_rest_tone(0.2);
+  v1::Envelope load = Request(1);
+  load.mutable_load_model()->set_bundle(loaded.bundle.SerializeAsString());
+  const int muscles = loaded.bundle.muscles_size();
+  auto forward = [&](uint64_t id, int muscle, double value) {
+    v1::Envelope e = Request(id);
+    v1::ForwardInput* input = e.mutable_forward()->add_frames();
+    for (int i = 0; i < muscles; ++i) input->add_activations(i == muscle ? value : 0.0);
+    for (int k = 0; k < 3; ++k) input->add_jaw(0.0);
+    return e;
+  };
+  Server server(ServerOptions{});
+  io::StringSource input(Frame(load) + Frame(forward(2, 0, -0.1)) + Frame(forward(3, 1, -0.1)) +
+                         Frame(forward(4, 0, -0.3)) + Frame(forward(5, 0, 0.9)));
+  io::StringSink output;
+  EXPECT_EQ(server.Serve(&input, &output), kExitOk);
+  const std::vector<v1::Envelope> replies = ReadAll(output.bytes());
+  ASSERT_EQ(replies.size(), 6u);  // ModelLoaded, ForwardFrame, ForwardDone, 3 Error
+  ASSERT_TRUE(replies[1].has_forward_frame()) << replies[1].DebugString();
+  EXPECT_EQ(replies[1].forward_frame().summary().status(), "converged");
+  const char* expected[] = {"Forward.frames[0].activations[1] = -0.1 is not in [0, 1]",
+                            "activations[0] = -0.3 is not in [-0.2, 0.8] (resting tone 0.2)",
+                            "activations[0] = 0.9 is not in [-0.2, 0.8]"};
+  for (int i = 0; i < 3; ++i) {
+    const v1::Envelope& reply = replies[3 + i];
+    ASSERT_TRUE(reply.has_error()) << reply.DebugString();
+    EXPECT_EQ(reply.error().code(), v1::Error::INVALID_ARGUMENT);
+    EXPECT_NE(reply.error().message().find(expected[i]), std::string::npos)
+        << reply.error().message();
+  }
+}
+
 // Forward then InvertShard on the forward markers: the streamed protocol of
 // the simulation requests, end to end through Serve.
 TEST_F(LoadModelTest, ForwardThenInvertShardStreamFramesAndAFinalReply) {

@@ -7,6 +7,7 @@
 #include <map>
 #include <optional>
 #include <stdexcept>
+#include <sstream>
 #include <string>
 #include <vector>
 
@@ -43,18 +44,28 @@ std::string PackLittleEndian(const T* values, size_t count) {
   return bytes;
 }
 
-Eigen::VectorXd Activations(const google::protobuf::RepeatedField<double>& values, int muscles,
-                            const std::string& what) {
+// The activations of one frame, each within its muscle's range (the model's
+// activation_lower/upper: [0, 1], or [−t, 1 − t] for a resting tone t).
+Eigen::VectorXd Activations(const google::protobuf::RepeatedField<double>& values,
+                            const inverse::FaceModel& model, const std::string& what) {
+  const int muscles = model.num_muscles();
   if (values.size() != muscles)
     throw std::invalid_argument(what + " has " + std::to_string(values.size()) +
                                 " activations; the model has " + std::to_string(muscles) +
                                 " muscles");
   Eigen::VectorXd a(muscles);
+  const Eigen::VectorXd& lower = model.activation_lower();
+  const Eigen::VectorXd& upper = model.activation_upper();
   for (int i = 0; i < muscles; ++i) {
-    if (!std::isfinite(values.Get(i)) || values.Get(i) < 0.0 || values.Get(i) > 1.0)
-      throw std::invalid_argument(what + ".activations[" + std::to_string(i) + "] = " +
-                                  std::to_string(values.Get(i)) + " is not in [0, 1]");
-    a(i) = values.Get(i);
+    const double v = values.Get(i);
+    if (!std::isfinite(v) || v < lower(i) || v > upper(i)) {
+      std::ostringstream s;
+      s << what << ".activations[" << i << "] = " << v << " is not in [" << lower(i) << ", "
+        << upper(i) << "]";
+      if (lower(i) < 0.0) s << " (resting tone " << -lower(i) << ")";
+      throw std::invalid_argument(s.str());
+    }
+    a(i) = v;
   }
   return a;
 }
@@ -392,7 +403,7 @@ void RunDynamicForward(const inverse::FaceModel& model, const v1::ModelBundle& b
   Eigen::Vector3d previous_jaw = Eigen::Vector3d::Zero();
   mesh::NodeMatrix x = mesh.rest_positions();
   if (forward.has_warm_start()) {
-    previous_a = Activations(forward.warm_start().activations(), muscles, "Forward.warm_start");
+    previous_a = Activations(forward.warm_start().activations(), model, "Forward.warm_start");
     previous_jaw = Jaw(forward.warm_start().jaw(), "Forward.warm_start");
     solve::QuasistaticSolver statics(model.assembler(), options.newton);
     x = StatePositions(model, forward.warm_start(), previous_a, previous_jaw, &statics,
@@ -573,7 +584,7 @@ void RunForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
   std::vector<Eigen::Vector3d> jaws;
   for (int f = 0; f < forward.frames_size(); ++f) {
     const std::string what = "Forward.frames[" + std::to_string(f) + "]";
-    activations.push_back(Activations(forward.frames(f).activations(), muscles, what));
+    activations.push_back(Activations(forward.frames(f).activations(), model, what));
     jaws.push_back(Jaw(forward.frames(f).jaw(), what));
   }
   // Dynamics or contact: the time-stepping path (quasistatic results
@@ -594,7 +605,7 @@ void RunForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
 
   mesh::NodeMatrix x = model.mesh().rest_positions();
   if (forward.has_warm_start()) {
-    Eigen::VectorXd a0 = Activations(forward.warm_start().activations(), muscles,
+    Eigen::VectorXd a0 = Activations(forward.warm_start().activations(), model,
                                      "Forward.warm_start");
     Eigen::Vector3d jaw0 = Jaw(forward.warm_start().jaw(), "Forward.warm_start");
     x = StatePositions(model, forward.warm_start(), a0, jaw0, &solver, "Forward.warm_start");
@@ -604,7 +615,7 @@ void RunForward(const inverse::FaceModel& model, const v1::ModelBundle& bundle,
   Eigen::VectorXd previous_a = Eigen::VectorXd::Zero(muscles);
   Eigen::Vector3d previous_jaw = Eigen::Vector3d::Zero();
   if (forward.has_warm_start()) {
-    previous_a = Activations(forward.warm_start().activations(), muscles, "Forward.warm_start");
+    previous_a = Activations(forward.warm_start().activations(), model, "Forward.warm_start");
     previous_jaw = Jaw(forward.warm_start().jaw(), "Forward.warm_start");
   }
   mesh::NodeMatrix before_previous;  // The solution two frames back, once there is one.
@@ -710,7 +721,7 @@ void RunInvertShard(const inverse::FaceModel& model, const v1::ModelBundle& bund
   std::optional<inverse::InverseState> warm;
   if (shard.has_warm_start()) {
     inverse::InverseState state;
-    state.activations = Activations(shard.warm_start().activations(), model.num_muscles(),
+    state.activations = Activations(shard.warm_start().activations(), model,
                                     "InvertShard.warm_start");
     state.jaw = Jaw(shard.warm_start().jaw(), "InvertShard.warm_start");
     solve::QuasistaticSolver equilibrium(model.assembler(), options.newton);

@@ -256,7 +256,9 @@ def fit_shape_command(
     The markers' targets are TARGET's vertices at the markers' ICT ids (already in the
     head frame); one inverse solve gives activations and jaw. Prints rms_mm (fit vs
     target), displacement_rms_mm (target vs neutral), explained = 1 − rms/displacement
-    and the activations, and writes a PNG of the target, the fit and the per-marker error.
+    and the activations (changes from the neutral: a muscle with a resting tone may relax
+    below it, a negative activation), and writes a PNG of the target, the fit and the
+    per-marker error.
     """
     from physeme.jobs.tasks import inverse_settings
     from physeme.model.fit import fit_shape
@@ -282,10 +284,12 @@ def fit_shape_command(
     table.add_row("condyle slides (mm)", f"{left:.2f}, {right:.2f}")
     table.add_row("status", f"{result.status} ({result.lm_iterations} LM iterations)")
     console.print(table)
-    active = sorted(result.activations.items(), key=lambda kv: -kv[1])
+    # Changes from the neutral, largest first: a muscle relaxed below its resting
+    # tone has a negative one.
+    active = sorted(result.activations.items(), key=lambda kv: -abs(kv[1]))
     console.print(
-        "activations: " + ", ".join(f"{k} {v:.2f}" for k, v in active if v >= 0.005)
-        or "activations: none above 0.005"
+        "activations: " + ", ".join(f"{k} {v:+.2f}" for k, v in active if abs(v) >= 0.005)
+        or "activations: none of magnitude 0.005 or more"
     )
     console.print(f"picture: {picture}")
 

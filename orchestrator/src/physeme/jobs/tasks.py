@@ -56,7 +56,7 @@ class WarmStart:
 
     Attributes:
         frame: The committed frame it comes from.
-        activations: Shape (muscle_count,), in [0, 1].
+        activations: Shape (muscle_count,), each in its muscle's range ([0, 1]; [−t, 1 − t] for a resting tone t).
         jaw: Shape (3,): opening (rad), left and right slide (m).
     """
 

@@ -37,6 +37,11 @@ class ModelBundle:
         tets: T × 4 node indices.
         tet_muscle: T muscle index per tet, −1 for passive tissue.
         muscle_names: one per muscle, in the model's order (the activation order).
+        rest_tones: per muscle, its resting tone in [0, 1) (0 for most and for every
+            pressure actuator): activations are changes from the rest state, so
+            muscle i's lies in [activation_lower[i], activation_upper[i]] =
+            [−rest_tones[i], 1 − rest_tones[i]]
+            (``workers/include/physeme/inverse/face_model.h``).
         skin_triangles: S × 3 node indices, outward.
         marker_names, marker_rigid: per marker.
         marker_triangles: M skin-triangle index per marker (into skin_triangles).
@@ -51,6 +56,7 @@ class ModelBundle:
     tets: IntArray
     tet_muscle: IntArray
     muscle_names: list[str]
+    rest_tones: FloatArray
     skin_triangles: IntArray
     marker_names: list[str]
     marker_rigid: npt.NDArray[np.bool_]
@@ -61,6 +67,16 @@ class ModelBundle:
     jaw_nodes: IntArray
     sha256: str
     proto: model_pb2.ModelBundle
+
+    @property
+    def activation_lower(self) -> FloatArray:
+        """Per muscle, the lowest activation: −(resting tone), 0 without tone."""
+        return np.zeros(len(self.rest_tones)) - self.rest_tones
+
+    @property
+    def activation_upper(self) -> FloatArray:
+        """Per muscle, the highest activation: 1 − (resting tone)."""
+        return 1.0 - self.rest_tones
 
     def marker_positions_m(self, nodes_m: FloatArray | None = None) -> FloatArray:
         """M × 3 marker positions (metres) on the skin of ``nodes_m`` (default: rest).
@@ -109,6 +125,7 @@ def read_bundle(path: Path) -> ModelBundle:
         tets=np.asarray(message.tets, dtype=np.int64).reshape(-1, 4),
         tet_muscle=np.asarray(message.tet_muscle, dtype=np.int64),
         muscle_names=[m.name for m in message.muscles],
+        rest_tones=np.array([m.rest_tone for m in message.muscles], dtype=np.float64),
         skin_triangles=np.asarray(message.skin_triangles, dtype=np.int64).reshape(-1, 3),
         marker_names=[m.name for m in message.markers],
         marker_rigid=np.array([m.rigid for m in message.markers], dtype=bool),

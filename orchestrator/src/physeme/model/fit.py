@@ -390,7 +390,9 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
     axes[1].set_title(
         f"fit: jaw {fit.jaw_opening_deg:.1f}°, "
         + ", ".join(
-            f"{k} {v:.2f}" for k, v in sorted(fit.activations.items(), key=lambda kv: -kv[1])[:3]
+            # The largest changes from the neutral: a relaxed muscle's are negative.
+            f"{k} {v:+.2f}"
+            for k, v in sorted(fit.activations.items(), key=lambda kv: -abs(kv[1]))[:3]
         ),
         fontsize=9,
     )

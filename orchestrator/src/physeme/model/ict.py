@@ -638,6 +638,28 @@ class IctOptions:
     cheek_slides_below_mm: float = 40.0
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
+    #: Resting tone of every muscle of fibres (not the pressures): the neutral face is
+    #: not a dead face, its muscles carry a resting drive (and its skin a resting
+    #: tension) that the tissue's prestress balances at the neutral shape, so an
+    #: expression may relax a muscle below it (activation in [−tone, 1 − tone]; see
+    #: ``inverse/face_model.h``). The orbicularis oris and its incisivi carry the most
+    #: (rest_tone_by_prefix): they hold the lips closed at rest. Measured at 27k tets,
+    #: explained (the table above's shapes | the mean over the six others), without
+    #: tone 0.637 0.565 0.496 0.856 | 0.554 (mouthClose 0.245, over jawOpen 0.331);
+    #: 0.1 for all 0.691 0.631 0.685 0.868 | 0.665; 0.2 0.694 0.662 0.722 0.872 |
+    #: 0.676; 0.3 0.699 0.677 0.732 0.875 | 0.680; 0.2 with 0.4 for the orbicularis
+    #: and the incisivi (the default) 0.703 0.693 0.716 0.878 | 0.678 (mouthClose
+    #: 0.355, over jawOpen 0.441). A linear estimate (each muscle's response at rest,
+    #: bounded least squares) explains as much with the activations held at ≥ 0 as
+    #: these fits did without tone, and 0.07-0.2 more with relaxation down to −0.2:
+    #: what the shapes lacked was relaxation, not force (the top bound changes
+    #: nothing).
+    rest_tone: float = 0.2
+    #: Resting tones instead of rest_tone for muscles whose name starts with a key (the
+    #: first matching key counts).
+    rest_tone_by_prefix: dict[str, float] = field(
+        default_factory=lambda: {"orbicularis_oris": 0.4, "incisivus": 0.4}
+    )
     #: Further factors on muscle_stress_scale for muscles whose name starts with a key
     #: (the first matching key counts).
     muscle_stress_by_prefix: dict[str, float] = field(default_factory=dict)
@@ -1177,14 +1199,19 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
                 return (float(p[0]), float(p[1]), float(p[2]))
         raise IctError(f"template point ({x:.1f}, {y:.1f}) falls off the imported face")
 
+    def by_prefix(name: str, table: dict[str, float], default: float) -> float:
+        return next((v for prefix, v in table.items() if name.startswith(prefix)), default)
+
     def stress_scale(name: str) -> float:
-        extra = [
-            v for prefix, v in options.muscle_stress_by_prefix.items() if name.startswith(prefix)
-        ]
-        return options.muscle_stress_scale * (extra[0] if extra else 1.0)
+        return options.muscle_stress_scale * by_prefix(name, options.muscle_stress_by_prefix, 1.0)
 
     muscle_set = [
-        m.model_copy(update={"sigma_max_pa": m.sigma_max_pa * stress_scale(m.name)})
+        m.model_copy(
+            update={
+                "sigma_max_pa": m.sigma_max_pa * stress_scale(m.name),
+                "rest_tone": by_prefix(m.name, options.rest_tone_by_prefix, options.rest_tone),
+            }
+        )
         for m in [*muscles(place), *ict_muscles(place, options.extra_muscles)]
     ]
     fibre_points = np.array([p for m in muscle_set for f in m.fibers for p in f])

@@ -56,6 +56,14 @@ class Muscle(BaseModel):
     material: str = "muscle"
     radius_mm: float = Field(gt=0)
     sigma_max_pa: float = Field(3.0e5, gt=0, description="Peak isometric fibre stress, Pa.")
+    rest_tone: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="Resting tone: the drive the muscle carries in the neutral face, "
+        "balanced there by the tissue's prestress; its activation (a change from the rest "
+        "state) lies in [−rest_tone, 1 − rest_tone], so it may relax below its tone.",
+    )
     fibers: list[list[Vec3]] = Field(min_length=1, description="Polylines, origin → insertion.")
 
 

@@ -276,7 +276,9 @@ class FrameResult(Base):
     shard_id: Mapped[int | None] = mapped_column(ForeignKey("shards.id", ondelete="SET NULL"))
     status: Mapped[FrameStatus] = mapped_column(_state_enum(FrameStatus, "frame_status"))
     activations: Mapped[bytes] = mapped_column(
-        LargeBinary, comment="Muscle activations: float32 LE, (muscle_count,), in [0, 1]"
+        LargeBinary,
+        comment="Muscle activations: float32 LE, (muscle_count,), each in its muscle's range "
+        "([0, 1]; [-t, 1 - t] for a resting tone t)",
     )
     jaw: Mapped[bytes] = mapped_column(LargeBinary, comment="Jaw parameters: float64 LE, (3,)")
     head_pose: Mapped[bytes | None] = mapped_column(

@@ -31,7 +31,7 @@ class FrameRow:
         take_id: The take.
         frame: Frame index within the take, 0-based.
         status: Outcome of the solve.
-        activations: Muscle activations, shape (muscle_count,), in [0, 1]; stored float32.
+        activations: Muscle activations, shape (muscle_count,), each in its muscle's range ([0, 1]; [−t, 1 − t] for a resting tone t); stored float32.
         jaw: Jaw parameters, shape (3,); stored float64.
         head_pose: Rigid head transform, shape (4, 4), metres; None if not solved.
         marker_rms_mm: RMS marker residual in mm; None for a failed frame.

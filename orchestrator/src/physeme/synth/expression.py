@@ -1,8 +1,10 @@
 """Expression: add captured expression activations (a smile, a frown) to speech.
 
 Muscle activations add (the model is linear in them, see DESIGN §3), so an expression
-solved from a capture is added to the speech signal and the sum clamped to the valid
-range [0, 1]; the simulation then produces both at once, no re-arrangement needed.
+solved from a capture is added to the speech signal and the sum clamped to each
+muscle's range ([0, 1], or [−t, 1 − t] for a muscle with resting tone t: the model's
+``activation_lower``/``activation_upper``); the simulation then produces both at once,
+no re-arrangement needed.
 """
 
 from __future__ import annotations
@@ -14,17 +16,21 @@ def add_expression(
     activations: torch.Tensor,
     expression: torch.Tensor,
     gain: float | torch.Tensor = 1.0,
+    lower: torch.Tensor | None = None,
+    upper: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Speech plus expression, clamped to [0, 1].
+    """Speech plus expression, clamped to each muscle's range.
 
     Args:
         activations: (N, muscles) speech activations.
         expression: (muscles,) a held expression, or (N, muscles) an expression signal.
         gain: Scalar, or (N,) an envelope over time (e.g. to fade the expression in).
+        lower, upper: (muscles,) the range of each activation (the model's
+            ``activation_lower``/``activation_upper``); None: 0 and 1.
 
     Returns:
-        (N, muscles) ``clamp(activations + gain · expression, 0, 1)``, the dtype of
-        ``activations``.
+        (N, muscles) ``clamp(activations + gain · expression, lower, upper)``, the dtype
+        of ``activations``.
 
     Raises:
         ValueError: The shapes do not match.
@@ -44,7 +50,12 @@ def add_expression(
         g = g[:, None]
     elif g.ndim != 0:
         raise ValueError(f"gain: expected a scalar or ({samples},), got {tuple(g.shape)}")
-    return (activations + g * expr).clamp(0.0, 1.0)
+    low = torch.zeros(muscles) if lower is None else torch.as_tensor(lower)
+    high = torch.ones(muscles) if upper is None else torch.as_tensor(upper)
+    if low.shape != (muscles,) or high.shape != (muscles,):
+        raise ValueError(f"lower and upper: expected ({muscles},) each")
+    low, high = low.to(activations.dtype), high.to(activations.dtype)
+    return torch.minimum(torch.maximum(activations + g * expr, low), high)
 
 
 #: Generated expressions: activation per muscle (base name, both sides), for the

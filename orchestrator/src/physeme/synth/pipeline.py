@@ -240,7 +240,11 @@ def synthesize(
     activations_t = blended.activations.to(torch.float64)
     if options.expression is not None:
         activations_t = add_expression(
-            activations_t, torch.as_tensor(options.expression), options.expression_gain
+            activations_t,
+            torch.as_tensor(options.expression),
+            options.expression_gain,
+            lower=torch.as_tensor(model.activation_lower),
+            upper=torch.as_tensor(model.activation_upper),
         )
     activations = activations_t.numpy()
     jaw = blended.jaw.to(torch.float64).numpy()

@@ -111,7 +111,10 @@ class PhysemeCurvePublic(BaseModel):
     right_label: str | None
     rate_hz: float
     quality: float
-    activations: list[list[float]] = Field(description="sample_count × muscle_count, [0, 1].")
+    activations: list[list[float]] = Field(
+        description="sample_count × muscle_count, each in its muscle's range ([0, 1]; "
+        "[−t, 1 − t] for a resting tone t)."
+    )
 
 
 class PhysemeCurvesPublic(BaseModel):

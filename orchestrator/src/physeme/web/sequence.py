@@ -8,7 +8,7 @@ parsing)::
     <name>/sequence.json     the manifest (below)
     <name>/triangles.u32     T × 3 uint32: vertex rows of each skin triangle, outward (CCW)
     <name>/positions.f32     F × V × 3 float32: vertex positions per frame, metres
-    <name>/activations.f32   F × M float32: muscle activations per frame, in [0, 1]
+    <name>/activations.f32   F × M float32: muscle activations per frame, each in its muscle's range
 
 ``sequence.json``::
 
@@ -158,7 +158,7 @@ class SkinSequence:
         manifest: The checked manifest.
         triangles: T × 3 uint32 vertex rows.
         positions_m: F × V × 3 float32, metres.
-        activations: F × M float32, in [0, 1].
+        activations: F × M float32, each in its muscle's range.
     """
 
     manifest: SequenceManifest
@@ -336,7 +336,7 @@ def write_sequence(
         path: The folder; its name should match :data:`NAME_PATTERN` to be listed.
         triangles: T × 3 vertex rows, outward.
         positions_m: F × V × 3, metres.
-        activations: F × M, in [0, 1].
+        activations: F × M, each in its muscle's range.
         muscles: M names.
         rate_hz: Frames per second.
         name: Shown by the viewer (default: the folder's name).
@@ -419,7 +419,7 @@ def simulate_sequence(
     Args:
         path: The sequence folder to write.
         bundle_path: A model bundle (``physeme-model build`` output).
-        activations: F × #muscles in [0, 1], in the model's muscle order.
+        activations: F × #muscles, each in its muscle's range, in the model's muscle order.
         jaw: F × 3 worker jaw parameters: opening (rad), left and right slide (m).
         rate_hz: Frames per second of the signal.
         name: Shown by the viewer (default: the folder's name).

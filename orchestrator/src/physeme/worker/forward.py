@@ -5,8 +5,8 @@ What this module promises:
 * :func:`build_forward_request` turns an activation and jaw signal plus the
   time integration, contact and rigid-object choices into a validated
   ``physeme.v1.Forward`` message (bad input raises :class:`PhysemeError` naming
-  the field before anything is sent). Units are the worker's: activations in
-  [0, 1], jaw = (opening rad, left slide m, right slide m), lengths in metres.
+  the field before anything is sent). Units are the worker's: activations
+  in each muscle's range ([0, 1]; [−t, 1 − t] for a resting tone t), jaw = (opening rad, left slide m, right slide m), lengths in metres.
 * :func:`run_forward` sends it on a :class:`WorkerProcess` and gathers the
   streamed frames into a :class:`ForwardResult` (numpy arrays, frame order).
 * :func:`read_obj` / :func:`read_object_path` read an object mesh and its
@@ -241,8 +241,10 @@ def _forward_input(activations: FloatArray, jaw: FloatArray) -> tuple[FloatArray
         raise PhysemeError(f"activations must be frames × muscles, got shape {a.shape}")
     if j.shape != (len(a), 3):
         raise PhysemeError(f"jaw must be {len(a)} × 3 (opening rad, slides m), got {j.shape}")
-    if not np.isfinite(a).all() or (a < 0).any() or (a > 1).any():
-        raise PhysemeError("activations must be finite and in [0, 1]")
+    # The worker holds each to its muscle's range ([0, 1], or [−t, 1 − t] for a
+    # resting tone t) and names the muscle; no range is wider than [−1, 1].
+    if not np.isfinite(a).all() or (a < -1).any() or (a > 1).any():
+        raise PhysemeError("activations must be finite and in [-1, 1]")
     if not np.isfinite(j).all():
         raise PhysemeError("jaw must be finite")
     return a, j

@@ -86,7 +86,7 @@ def forward_request(activations: FloatArray, jaw: FloatArray) -> pb.Forward:
     :data:`FORWARD_RELATIVE_TOLERANCE`); other modes: :func:`build_forward_request`.
 
     Args:
-        activations: (F, muscles) in [0, 1], the model's muscle order.
+        activations: (F, muscles), each in its muscle's range, the model's muscle order.
         jaw: (F, 3) opening (rad), left and right condyle slide (m) — the worker's units.
     """
     return with_tolerances(build_forward_request(activations, jaw))
@@ -112,7 +112,7 @@ def simulate(
     """Simulates a signal on a worker that has ``model`` loaded.
 
     Args:
-        activations: (F, muscles) in [0, 1].
+        activations: (F, muscles), each in its muscle's range.
         jaw: (F, 3) rad, m, m.
         on_frame: Called with each frame number as its reply arrives (progress).
         request: A prepared request to send instead (its frames must match the signal),

@@ -19,6 +19,8 @@
 //        "radius_mm": 4.0,                     // tube radius around the fibres (in `units`
 //                                              // despite the name), > 0 unless "surface"
 //        "sigma_max_pa": 3e5,                  // peak isometric stress, > 0
+//        "rest_tone": 0.1,                     // optional resting tone in [0, 1)
+//                                              // (default 0; inverse/face_model.h)
 //        "fibers": [[[x,y,z], [x,y,z], ...], ...],  // ≥ 1 polyline of ≥ 2 points, all
 //                                              // points inside the flesh volume
 //        "surface": "zyg_l.obj"}],             // optional closed surface of the muscle
@@ -106,6 +108,7 @@ struct MuscleSpec {
   int material = 0;          // Index into AnatomySpec::materials.
   double radius_mm = 0;      // 0 when `surface` is given.
   double sigma_max_pa = 0;
+  double rest_tone = 0;      // In [0, 1): the drive carried at rest.
   std::vector<std::vector<Eigen::Vector3d>> fibers;  // Polylines, mm.
   std::optional<TriangleSurface> surface;            // Closed muscle volume, mm.
 };

@@ -36,6 +36,8 @@ struct BundleInfo {
   std::map<std::string, int> tets_per_muscle;  // Counted from tet_muscle (fibre muscles).
   // Pressure actuators (of `muscles`): their triangles, counted.
   std::map<std::string, int> triangles_per_pressure;
+  // Muscles with a resting tone (> 0; inverse/face_model.h): the tone.
+  std::map<std::string, double> rest_tones;
 };
 
 // Expects a validated bundle (ValidateBundle).
