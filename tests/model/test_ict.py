@@ -20,6 +20,7 @@ from physeme.model.ict import (
     ICT_MUSCLES,
     INTRAORAL_PRESSURES,
     LANDMARK_VERTICES,
+    PASSIVE_STRESS_FRACTION,
     IctError,
     IctOptions,
     build_ict_face,
@@ -43,9 +44,9 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.36]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.42]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw less than "
-    "the target, the saturated orbicularis unable to close the lips over more [0.44]",
+    "the target, the saturated orbicularis unable to close the lips over more [0.50]",
     "mouthStretch_L": "the corner moves back less than the target's 6-7 mm with the left "
     "orbicularis fully relaxed (-0.4, its resting tone): the lips resist lengthening "
     "[0.69]",
@@ -142,6 +143,17 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     np.testing.assert_array_equal(model.rest_tones[fibre:], 0.0)
     np.testing.assert_allclose(model.activation_lower, -model.rest_tones)
     np.testing.assert_allclose(model.activation_upper, 1.0 - model.rest_tones)
+    # The muscles are stronger than the template's (muscle_stress_scale), not stiffer
+    # in stretch: their passive fibre curve stays the template muscle's.
+    assert not options.muscle_stress_by_prefix and options.muscle_stress_scale > 1
+    for muscle in model.proto.muscles[:fibre]:
+        assert muscle.passive_stress_pa == pytest.approx(
+            PASSIVE_STRESS_FRACTION
+            * options.passive_stress_scale
+            * muscle.sigma_max_pa
+            / options.muscle_stress_scale
+        )
+    assert all(m.passive_stress_pa == 0 for m in model.proto.muscles[fibre:])
     # Each pressure pushes on its own half of the mouth's free inner surface.
     for name, sign in zip(INTRAORAL_PRESSURES, (1.0, -1.0), strict=True):
         muscle = model.proto.muscles[model.muscle_names.index(name)]

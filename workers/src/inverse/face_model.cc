@@ -69,6 +69,7 @@ FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
     }
     material::FiberParams f;
     if (m.sigma_max_pa() > 0.0) f.sigma_max = m.sigma_max_pa();
+    if (m.passive_stress_pa() > 0.0) f.p1 = m.passive_stress_pa() / f.sigma_max;
     materials.muscles.push_back(f);
   }
   // Activations follow the bundle's muscles: the mesh's (tet_muscle ids) and

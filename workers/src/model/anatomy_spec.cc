@@ -181,6 +181,11 @@ AnatomySpec ReadAnatomySpec(const std::string& directory) {
       if (!(muscle.rest_tone >= 0.0 && muscle.rest_tone < 1.0))
         r.Error(path + ".rest_tone", "a resting tone must be in [0, 1)");
     }
+    if (m.contains("passive_stress_pa")) {
+      muscle.passive_stress_pa = r.Number(m["passive_stress_pa"], path + ".passive_stress_pa");
+      if (!(muscle.passive_stress_pa >= 0.0))
+        r.Error(path + ".passive_stress_pa", "must be ≥ 0 (0: 0.05 sigma_max_pa)");
+    }
     if (m.contains("surface")) {
       const std::string file = r.String(m["surface"], path + ".surface");
       TriangleSurface surface = read_obj(file, false);

@@ -683,6 +683,7 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     muscle->set_radius_m(ms.radius_mm * kMetresPerMm);
     muscle->set_fiber_count(static_cast<int>(ms.fibers.size()));
     muscle->set_rest_tone(ms.rest_tone);
+    muscle->set_passive_stress_pa(ms.passive_stress_pa);
   }
   if (!spec.pressures.empty() && oral_triangles.empty())
     Fail("anatomy.json: pressures push on the oral group of the surface, which is empty");

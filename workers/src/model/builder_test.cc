@@ -581,13 +581,15 @@ struct MouthAirSpec {
 
 // A muscle's resting tone travels from the spec to the bundle, its info and the
 // inverse's activation range; a tone outside [0, 1) is refused in the spec and in
-// the bundle, and a pressure actuator has none.
-TEST(ModelBuilder, RestingTonesSetTheActivationRange) {
+// the bundle, and a pressure actuator has none. So does the passive fibre curve's
+// scale, to the fibre's p1.
+TEST(ModelBuilder, RestingTonesAndPassiveStressesReachTheModel) {
   const fs::path dir = testing::TempDir("tone");
   MouthAirSpec spec;
   nlohmann::json& anatomy = spec.anatomy;
   const std::string& obj = spec.obj;
   anatomy["muscles"][0]["rest_tone"] = 0.15;
+  anatomy["muscles"][1]["passive_stress_pa"] = 1.5e4;
   const v1::ModelBundle b = spec.Build(dir / "spec");
   const int fibre_muscles = static_cast<int>(anatomy["muscles"].size());
   EXPECT_DOUBLE_EQ(b.muscles(0).rest_tone(), 0.15);
@@ -600,6 +602,11 @@ TEST(ModelBuilder, RestingTonesSetTheActivationRange) {
   EXPECT_DOUBLE_EQ(model.activation_upper()(0), 0.85);
   EXPECT_EQ(model.activation_lower()(fibre_muscles), 0.0);
   EXPECT_EQ(model.activation_upper()(fibre_muscles), 1.0);
+  EXPECT_DOUBLE_EQ(b.muscles(1).passive_stress_pa(), 1.5e4);
+  EXPECT_EQ(b.muscles(0).passive_stress_pa(), 0.0);
+  const fem::Materials& materials = model.assembler().materials();
+  EXPECT_DOUBLE_EQ(materials.muscles[1].p1, 1.5e4 / b.muscles(1).sigma_max_pa());
+  EXPECT_DOUBLE_EQ(materials.muscles[0].p1, material::FiberParams{}.p1);
 
   v1::ModelBundle bad = b;
   bad.mutable_muscles(fibre_muscles)->set_rest_tone(0.1);
@@ -609,6 +616,24 @@ TEST(ModelBuilder, RestingTonesSetTheActivationRange) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("a pressure actuator has no resting tone"),
               std::string::npos) << e.what();
+  }
+  bad = b;
+  bad.mutable_muscles(fibre_muscles)->set_passive_stress_pa(1e4);
+  EXPECT_THROW(ValidateBundle(bad), std::invalid_argument);
+  bad = b;
+  bad.mutable_muscles(1)->set_passive_stress_pa(-1.0);
+  EXPECT_THROW(ValidateBundle(bad), std::invalid_argument);
+  {
+    nlohmann::json negative = anatomy;
+    negative["muscles"][1]["passive_stress_pa"] = -1.0;
+    testing::WriteTestSpec(dir / "negative", negative, obj);
+    try {
+      ReadAnatomySpec((dir / "negative").string());
+      ADD_FAILURE() << "a negative passive_stress_pa passed";
+    } catch (const std::invalid_argument& e) {
+      EXPECT_NE(std::string(e.what()).find("muscles[1].passive_stress_pa"), std::string::npos)
+          << e.what();
+    }
   }
   for (const double tone : {1.0, -0.1}) {
     bad = b;

@@ -189,6 +189,10 @@ void ValidateBundle(const v1::ModelBundle& b) {
       c.Fail(field + ".rest_tone", std::to_string(muscle.rest_tone()) + " is not in [0, 1)");
     if (pressure && muscle.rest_tone() != 0.0)
       c.Fail(field + ".rest_tone", "a pressure actuator has no resting tone");
+    if (!(muscle.passive_stress_pa() >= 0.0 && std::isfinite(muscle.passive_stress_pa())))
+      c.Fail(field + ".passive_stress_pa", "must be finite and ≥ 0");
+    if (pressure && muscle.passive_stress_pa() != 0.0)
+      c.Fail(field + ".passive_stress_pa", "a pressure actuator has no fibres");
     if (pressure) {
       c.Multiple(muscle.pressure_triangles(), 3, field + ".pressure_triangles");
       c.Indices(muscle.pressure_triangles(), 0, num_nodes, field + ".pressure_triangles", "nodes");

@@ -218,9 +218,10 @@ def _solve(
     return rows[-1]
 
 
-#: Frames of the forward ramp from the rest state to the fit when the fit has contact:
-#: each frame is warm-started from the one before, so the lips reach the fitted state
-#: pressed against each other and the teeth instead of jumping through them.
+#: Frames of the forward ramp from the rest state to the fit when the fit has contact
+#: (or when one load step from rest does not converge): each frame is warm-started
+#: from the one before, so the lips reach the fitted state pressed against each other
+#: and the teeth instead of jumping through them.
 CONTACT_RAMP_FRAMES = 8
 
 
@@ -235,7 +236,28 @@ def _forward(
     """(markers M × 3, nodes N × 3) in mm at the equilibrium of (activations, jaw),
     with ``contact`` (``ContactSettings`` fields) in it when given: the same equilibrium
     the inverse solved, so the reported fit is the one it found."""
-    steps = CONTACT_RAMP_FRAMES if contact else 1
+    if not contact:
+        try:
+            return _forward_ramp(worker, activations, jaw, 1, timeout_s, None)
+        except _ForwardFailedError:
+            pass  # From rest in one load step: retry along the ramp below.
+    return _forward_ramp(worker, activations, jaw, CONTACT_RAMP_FRAMES, timeout_s, contact)
+
+
+class _ForwardFailedError(PhysemeError):
+    """The forward solve of the ramp's last frame did not converge."""
+
+
+def _forward_ramp(
+    worker: ModelWorker,
+    activations: FloatArray,
+    jaw: FloatArray,
+    steps: int,
+    timeout_s: float,
+    contact: dict[str, Any] | None,
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`_forward` along ``steps`` equal steps from the rest state, each frame
+    warm-started from the one before."""
     request = pb.Forward(
         frames=[
             pb.ForwardInput(
@@ -257,7 +279,9 @@ def _forward(
             markers = np.frombuffer(frame.marker_positions, dtype="<f8").reshape(-1, 3) * 1e3
             nodes = np.frombuffer(frame.node_positions, dtype="<f8").reshape(-1, 3) * 1e3
         elif reply.forward_done.failed_frames:
-            raise PhysemeError("the forward solve at the fitted activations did not converge")
+            raise _ForwardFailedError(
+                "the forward solve at the fitted activations did not converge"
+            )
     if markers is None or nodes is None:
         raise PhysemeError("the worker sent no forward frame")
     return markers, nodes

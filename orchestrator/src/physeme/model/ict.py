@@ -543,6 +543,11 @@ def coarsen(
 SLIDING_ZONES = ("lip_backs", "jaw_body", "cheek_band", "cheek_upper")
 
 
+#: The fibre model's passive curve scale as a fraction of σmax (p1 in
+#: ``workers/include/physeme/material/fiber.h``).
+PASSIVE_STRESS_FRACTION = 0.05
+
+
 @dataclass(frozen=True)
 class IctOptions:
     """Settings of the import (lengths in mm). Defaults: a model of ~26–30k tets.
@@ -638,13 +643,24 @@ class IctOptions:
     cheek_slides_below_mm: float = 40.0
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
+    #: The passive fibre curve of every muscle at this × the template muscle's own
+    #: (PASSIVE_STRESS_FRACTION of its σmax before muscle_stress_scale):
+    #: muscle_stress_scale makes the muscles stronger, not stiffer in stretch. Measured
+    #: at 27k tets with the default tones (smile, stretch, pucker, jawOpen | the six
+    #: others' mean): the curve scaled along (4.0, before) 0.703 0.693 0.716 0.878 |
+    #: 0.678, mouthClose 0.355 (over jawOpen 0.441); 1.0 0.707 0.692 0.712 0.894 |
+    #: 0.675, mouthClose 0.421 (0.499). With one tone of 0.2 for all: 4.0 0.694
+    #: 0.662 0.722 0.872 | 0.676; 1.0 0.699 0.708 (the lips lengthen without the
+    #: orbicularis' relaxation).
+    passive_stress_scale: float = 1.0
     #: Resting tone of every muscle of fibres (not the pressures): the neutral face is
     #: not a dead face, its muscles carry a resting drive (and its skin a resting
     #: tension) that the tissue's prestress balances at the neutral shape, so an
     #: expression may relax a muscle below it (activation in [−tone, 1 − tone]; see
     #: ``inverse/face_model.h``). The orbicularis oris and its incisivi carry the most
-    #: (rest_tone_by_prefix): they hold the lips closed at rest. Measured at 27k tets,
-    #: explained (the table above's shapes | the mean over the six others), without
+    #: (rest_tone_by_prefix): they hold the lips closed at rest. Measured at 27k tets
+    #: with passive_stress_scale 4.0, explained (the table above's shapes | the mean
+    #: over the six others), without
     #: tone 0.637 0.565 0.496 0.856 | 0.554 (mouthClose 0.245, over jawOpen 0.331);
     #: 0.1 for all 0.691 0.631 0.685 0.868 | 0.665; 0.2 0.694 0.662 0.722 0.872 |
     #: 0.676; 0.3 0.699 0.677 0.732 0.875 | 0.680; 0.2 with 0.4 for the orbicularis
@@ -1210,6 +1226,9 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
             update={
                 "sigma_max_pa": m.sigma_max_pa * stress_scale(m.name),
                 "rest_tone": by_prefix(m.name, options.rest_tone_by_prefix, options.rest_tone),
+                "passive_stress_pa": PASSIVE_STRESS_FRACTION
+                * m.sigma_max_pa
+                * options.passive_stress_scale,
             }
         )
         for m in [*muscles(place), *ict_muscles(place, options.extra_muscles)]

@@ -64,6 +64,12 @@ class Muscle(BaseModel):
         "balanced there by the tissue's prestress; its activation (a change from the rest "
         "state) lies in [−rest_tone, 1 − rest_tone], so it may relax below its tone.",
     )
+    passive_stress_pa: float = Field(
+        0.0,
+        ge=0,
+        description="Scale of the passive force–length curve, Pa: a stretched fibre's "
+        "passive stress is passive_stress_pa·(e^(6.6 ε) − 1); 0: 0.05 sigma_max_pa.",
+    )
     fibers: list[list[Vec3]] = Field(min_length=1, description="Polylines, origin → insertion.")
 
 

@@ -80,6 +80,7 @@ class Assembler {
 
   const mesh::TetMesh& mesh() const { return mesh_; }
   const JawFrame& jaw() const { return jaw_; }
+  const Materials& materials() const { return materials_; }
   const SlidingSupport& sliding() const { return sliding_; }
   int num_free_dofs() const { return 3 * static_cast<int>(mesh_.free_nodes().size()); }
   // Actuators: the mesh's muscles, then the pressure loads.

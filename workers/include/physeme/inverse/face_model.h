@@ -54,7 +54,8 @@ class FaceModel {
             fem::PressureLoads pressures = {}, Eigen::VectorXd rest_tones = {});
 
   // From a model bundle (model/bundle.h; validated again here): materials and
-  // muscle σmax and resting tone, jaw frame (condyle distance = |left − right condyle|), jaw
+  // muscle σmax, passive curve (p1 = passive_stress_pa / σmax) and resting
+  // tone, jaw frame (condyle distance = |left − right condyle|), jaw
   // limits (opening_{min,max}_deg, slide_{min,max}_m for both condyles; rest
   // = 0 clamped into the box), skin markers with their rigid flags.
   // Throws std::invalid_argument.

@@ -21,6 +21,9 @@
 //        "sigma_max_pa": 3e5,                  // peak isometric stress, > 0
 //        "rest_tone": 0.1,                     // optional resting tone in [0, 1)
 //                                              // (default 0; inverse/face_model.h)
+//        "passive_stress_pa": 1.5e4,           // optional scale of the passive
+//                                              // fibre curve, ≥ 0 (0, the default:
+//                                              // 0.05 sigma_max_pa; material/fiber.h)
 //        "fibers": [[[x,y,z], [x,y,z], ...], ...],  // ≥ 1 polyline of ≥ 2 points, all
 //                                              // points inside the flesh volume
 //        "surface": "zyg_l.obj"}],             // optional closed surface of the muscle
@@ -109,6 +112,7 @@ struct MuscleSpec {
   double radius_mm = 0;      // 0 when `surface` is given.
   double sigma_max_pa = 0;
   double rest_tone = 0;      // In [0, 1): the drive carried at rest.
+  double passive_stress_pa = 0;  // Passive fibre curve's scale; 0: 0.05 sigma_max_pa.
   std::vector<std::vector<Eigen::Vector3d>> fibers;  // Polylines, mm.
   std::optional<TriangleSurface> surface;            // Closed muscle volume, mm.
 };
