@@ -46,10 +46,7 @@ SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
     "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.42]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw less than "
-    "the target, the saturated orbicularis unable to close the lips over more [0.50]",
-    "mouthStretch_L": "the corner moves back less than the target's 6-7 mm with the left "
-    "orbicularis fully relaxed (-0.4, its resting tone): the lips resist lengthening "
-    "[0.69]",
+    "the target, the saturated orbicularis unable to close the lips over more [0.49]",
 }
 
 

@@ -646,12 +646,13 @@ class IctOptions:
     #: The passive fibre curve of every muscle at this × the template muscle's own
     #: (PASSIVE_STRESS_FRACTION of its σmax before muscle_stress_scale):
     #: muscle_stress_scale makes the muscles stronger, not stiffer in stretch. Measured
-    #: at 27k tets with the default tones (smile, stretch, pucker, jawOpen | the six
+    #: at 27k tets with the lips' tone 0.4 (smile, stretch, pucker, jawOpen | the six
     #: others' mean): the curve scaled along (4.0, before) 0.703 0.693 0.716 0.878 |
     #: 0.678, mouthClose 0.355 (over jawOpen 0.441); 1.0 0.707 0.692 0.712 0.894 |
     #: 0.675, mouthClose 0.421 (0.499). With one tone of 0.2 for all: 4.0 0.694
     #: 0.662 0.722 0.872 | 0.676; 1.0 0.699 0.708 (the lips lengthen without the
-    #: orbicularis' relaxation).
+    #: orbicularis' relaxation); with the lips' tone 0.3 (the default) 0.706 0.713
+    #: 0.722 0.896 | 0.675.
     passive_stress_scale: float = 1.0
     #: Resting tone of every muscle of fibres (not the pressures): the neutral face is
     #: not a dead face, its muscles carry a resting drive (and its skin a resting
@@ -664,7 +665,7 @@ class IctOptions:
     #: tone 0.637 0.565 0.496 0.856 | 0.554 (mouthClose 0.245, over jawOpen 0.331);
     #: 0.1 for all 0.691 0.631 0.685 0.868 | 0.665; 0.2 0.694 0.662 0.722 0.872 |
     #: 0.676; 0.3 0.699 0.677 0.732 0.875 | 0.680; 0.2 with 0.4 for the orbicularis
-    #: and the incisivi (the default) 0.703 0.693 0.716 0.878 | 0.678 (mouthClose
+    #: and the incisivi 0.703 0.693 0.716 0.878 | 0.678 (mouthClose
     #: 0.355, over jawOpen 0.441). A linear estimate (each muscle's response at rest,
     #: bounded least squares) explains as much with the activations held at ≥ 0 as
     #: these fits did without tone, and 0.07-0.2 more with relaxation down to −0.2:
@@ -674,7 +675,7 @@ class IctOptions:
     #: Resting tones instead of rest_tone for muscles whose name starts with a key (the
     #: first matching key counts).
     rest_tone_by_prefix: dict[str, float] = field(
-        default_factory=lambda: {"orbicularis_oris": 0.4, "incisivus": 0.4}
+        default_factory=lambda: {"orbicularis_oris": 0.3, "incisivus": 0.3}
     )
     #: Further factors on muscle_stress_scale for muscles whose name starts with a key
     #: (the first matching key counts).
