@@ -57,8 +57,9 @@ FaceModel FaceModel::FromBundle(const v1::ModelBundle& bundle) {
   }
   fem::PressureLoads pressures;
   Eigen::VectorXd rest_tones(bundle.muscles_size());
-  for (int i = 0; i < bundle.muscles_size(); ++i) rest_tones(i) = bundle.muscles(i).rest_tone();
-  for (const v1::Muscle& m : bundle.muscles()) {
+  for (int i = 0; i < bundle.muscles_size(); ++i) {
+    const v1::Muscle& m = bundle.muscles(i);
+    rest_tones(i) = m.rest_tone();
     if (m.pressure_triangles_size() > 0) {
       fem::PressureLoad load;
       load.max_pressure_pa = m.sigma_max_pa();

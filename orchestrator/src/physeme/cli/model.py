@@ -261,7 +261,7 @@ def fit_shape_command(
     per-marker error.
     """
     from physeme.jobs.tasks import inverse_settings
-    from physeme.model.fit import fit_shape
+    from physeme.model.fit import fit_shape, largest_changes
 
     picture = png if png is not None else Path(f"{target.stem}-fit.png")
     result = fit_shape(
@@ -284,9 +284,7 @@ def fit_shape_command(
     table.add_row("condyle slides (mm)", f"{left:.2f}, {right:.2f}")
     table.add_row("status", f"{result.status} ({result.lm_iterations} LM iterations)")
     console.print(table)
-    # Changes from the neutral, largest first: a muscle relaxed below its resting
-    # tone has a negative one.
-    active = sorted(result.activations.items(), key=lambda kv: -abs(kv[1]))
+    active = largest_changes(result.activations)
     console.print(
         "activations: " + ", ".join(f"{k} {v:+.2f}" for k, v in active if abs(v) >= 0.005)
         or "activations: none of magnitude 0.005 or more"

@@ -365,6 +365,12 @@ def fit_shape(
     return result
 
 
+def largest_changes(activations: dict[str, float]) -> list[tuple[str, float]]:
+    """(muscle, activation) by |activation|, largest first: the changes from the
+    neutral, a muscle relaxed below its resting tone's negative."""
+    return sorted(activations.items(), key=lambda kv: -abs(kv[1]))
+
+
 def _shaded(ax: Any, vertices: FloatArray, faces: npt.NDArray[np.int64], alpha: float) -> None:
     """Front view of a triangle surface with Lambert shading, drawn back to front."""
     from matplotlib.collections import PolyCollection
@@ -413,11 +419,7 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
     axes[1].legend(loc="lower right", fontsize=8)
     axes[1].set_title(
         f"fit: jaw {fit.jaw_opening_deg:.1f}°, "
-        + ", ".join(
-            # The largest changes from the neutral: a relaxed muscle's are negative.
-            f"{k} {v:+.2f}"
-            for k, v in sorted(fit.activations.items(), key=lambda kv: -abs(kv[1]))[:3]
-        ),
+        + ", ".join(f"{k} {v:+.2f}" for k, v in largest_changes(fit.activations)[:3]),
         fontsize=9,
     )
     error = np.linalg.norm(fit.fit_markers_mm - fit.target_markers_mm, axis=1)
