@@ -24,6 +24,8 @@ from physeme.model.ict import (
     IctError,
     IctOptions,
     build_ict_face,
+    fascicle_name,
+    fascicles,
     ict_muscles,
     import_ict,
     marker_name,
@@ -44,9 +46,9 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.42]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.43]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw less than "
-    "the target, the saturated orbicularis unable to close the lips over more [0.49]",
+    "the target, the saturated orbicularis unable to close the lips over more [0.51]",
 }
 
 
@@ -61,11 +63,6 @@ def _case(shape: str) -> object:
             ),
         )
     return shape
-
-
-@pytest.fixture(scope="module")
-def ict_dir(shared_data: Path) -> Path:
-    return shared_data / "ict-facekit"
 
 
 @pytest.fixture(scope="module")
@@ -113,25 +110,34 @@ def test_import_writes_a_valid_model_on_ict_vertices(
 
     model = read_bundle(imported)
     assert 0.5 * TETS < len(model.tets) < 3 * TETS
-    # The template's 39 muscles, then the ICT face's own (both sides), each with tets,
-    # and last the intraoral pressure (no tets: it pushes on the mouth's free surface).
-    extra = [f"{name}_{side}" for name in ICT_MUSCLES for side in "lr"]
-    fibre_muscles = [m.name for m in template_muscles()] + extra
+    # The template's 39 muscles, then the ICT face's own (both sides), each fan driven
+    # as one fascicle per fibre, each with tets, and last the intraoral pressure (no
+    # tets: it pushes on the mouth's free surface).
+    fibre_muscles = [
+        name
+        for m in template_muscles()
+        for name in (
+            [m.name]
+            if len(m.fibers) == 1
+            else [fascicle_name(m.name, m.side, k) for k in (1, 2, 3)]
+        )
+    ] + [
+        f"{name}_{k}_{side}" for name in ICT_MUSCLES for side in "lr" for k in (1, 2, 3)
+    ]
+    assert len(fibre_muscles) == 121
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
     )
     fibre = len(fibre_muscles)
-    assert counts[:fibre].min() >= 10, dict(
-        zip(model.muscle_names, counts, strict=True)
-    )
+    assert counts[:fibre].min() >= 3, dict(zip(model.muscle_names, counts, strict=True))
     assert (counts[fibre:] == 0).all()
     # The muscles carry their resting tone, the orbicularis oris and its incisivi
     # (which hold the lips closed at rest) the most, the pressures none: a muscle may
     # relax below its tone, down to −tone, and contract up to 1 − tone.
     options = IctOptions()
     lips = [n.startswith(("orbicularis_oris", "incisivus")) for n in fibre_muscles]
-    assert sum(lips) == 12
+    assert sum(lips) == 8 + 4 * 3  # the orbicularis' segments, the incisivi's fascicles
     tones = np.where(
         lips, options.rest_tone_by_prefix["orbicularis_oris"], options.rest_tone
     )
@@ -257,9 +263,9 @@ def test_fit_recovers_a_shape_the_model_made(
     resting tone) is fitted to a fraction of a mm."""
     model = read_bundle(imported)
     activations = np.zeros(len(model.muscle_names))
-    activations[model.muscle_names.index("zygomaticus_major_l")] = 0.6
+    activations[model.muscle_names.index("zygomaticus_major_2_l")] = 0.6
     activations[model.muscle_names.index("orbicularis_oris_peripheral_lower_r")] = 0.4
-    relaxed = model.muscle_names.index("depressor_anguli_oris_l")
+    relaxed = model.muscle_names.index("depressor_anguli_oris_2_l")
     activations[relaxed] = 0.5 * model.activation_lower[relaxed]
     jaw = np.array([np.radians(6.0), 0.0, 0.0])
     request = pb.Forward(
@@ -342,10 +348,59 @@ def test_fit_shape_explains_the_expression(
         1 - fit["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 39 + 2 * len(ICT_MUSCLES) + len(
-        INTRAORAL_PRESSURES
-    )
+    assert len(fit["activations"]) == 121 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
+
+
+def test_fascicles_drive_each_fibre_of_a_fan_on_its_own() -> None:
+    """The template's fans split into one muscle per fibre, named across the fan with
+    the side last, fascicle k on the right the mirror image of fascicle k on the left;
+    muscles of one fibre stay as they are."""
+    template = template_muscles()
+    split = fascicles(template)
+    fans = [m for m in template if len(m.fibers) > 1]
+    assert len(fans) == 29 and all(len(m.fibers) == 3 for m in fans)
+    assert len(split) == len(template) + 2 * len(fans)
+    by_name = {m.name: m for m in split}
+    assert len(by_name) == len(split)
+    assert by_name["orbicularis_oris_marginal_upper_l"] == next(
+        m for m in template if m.name == "orbicularis_oris_marginal_upper_l"
+    )
+    assert [n for n in by_name if n.startswith("procerus")] == [
+        "procerus_1",
+        "procerus_2",
+        "procerus_3",
+    ]
+    for fan in fans:
+        fibres = [
+            by_name[fascicle_name(fan.name, fan.side, k)].fibers for k in (1, 2, 3)
+        ]
+        assert all(len(f) == 1 for f in fibres)
+        # The fibres are the fan's own, each once.
+        assert sorted(map(str, (f[0] for f in fibres))) == sorted(map(str, fan.fibers))
+        part = by_name[fascicle_name(fan.name, fan.side, 2)]
+        assert (part.side, part.radius_mm, part.sigma_max_pa) == (
+            fan.side,
+            fan.radius_mm,
+            fan.sigma_max_pa,
+        )
+    for base in ("zygomaticus_major", "mentalis", "platysma", "frontalis"):
+        left = [np.array(by_name[f"{base}_{k}_l"].fibers[0]) for k in (1, 2, 3)]
+        right = [np.array(by_name[f"{base}_{k}_r"].fibers[0]) for k in (1, 2, 3)]
+        for a, b in zip(left, right, strict=True):
+            np.testing.assert_allclose(a * [-1.0, 1.0, 1.0], b, atol=1e-9)
+        # Across the fan: the fascicles are apart, not three copies of one line.
+        assert np.linalg.norm(left[0] - left[2], axis=1).min() > 2.0
+    assert fascicle_name("risorius_r", "right", 3) == "risorius_3_r"
+    assert fascicle_name("procerus", "center", 1) == "procerus_1"
+
+
+def test_whole_muscles_keep_one_drive_per_muscle(ict_dir: Path, tmp_path: Path) -> None:
+    face = build_ict_face(ict_dir, tmp_path / "spec", IctOptions(fascicles=False))
+    extra = [f"{name}_{side}" for name in ICT_MUSCLES for side in "lr"]
+    names = [m.name for m in face.spec.muscles]
+    assert names == [m.name for m in template_muscles()] + extra
+    assert [len(m.fibers) for m in face.spec.muscles[:2]] == [3, 3]
 
 
 def test_combined_target_adds_the_displacements_of_the_added_shapes(

@@ -174,6 +174,15 @@ def import_ict_command(
         typer.Option(help="Where to write the anatomy spec (default: OUT-spec beside OUT)."),
     ] = None,
     force: Annotated[bool, typer.Option(help="Replace an existing bundle at OUT.")] = False,
+    fascicles: Annotated[
+        bool,
+        typer.Option(
+            "--fascicles/--whole-muscles",
+            help="Drive each fibre of a fan muscle as its own fascicle "
+            "(zygomaticus_major_1_l … _3_l; 121 muscle actuators), or each muscle as one "
+            "(47).",
+        ),
+    ] = True,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
     ),
@@ -184,13 +193,21 @@ def import_ict_command(
     are ICT vertices at their ICT positions, mm), the bone interface an inward offset
     by the forensic soft-tissue depths, the mouth a slit through the lips, the lower
     face's inner surface the jaw interface; the generated face's 39 muscles are placed
-    from the 68 landmarks; markers sit on ICT vertices and are named ict_<vertex id>,
+    from the 68 landmarks (with the ICT face's own 8), each fibre of a fan driven
+    on its own unless --whole-muscles; markers sit on ICT vertices and are named ict_<vertex id>,
     so `physeme model fit-shape` can read targets off any ICT expression mesh. A
     preview PNG is written into the spec directory.
     """
-    from physeme.model.ict import import_ict
+    from physeme.model.ict import IctOptions, import_ict
 
-    made = import_ict(ict_dir, out, target_tets=tets, spec_dir=spec, force=force)
+    made = import_ict(
+        ict_dir,
+        out,
+        target_tets=tets,
+        spec_dir=spec,
+        force=force,
+        options=IctOptions(fascicles=fascicles),
+    )
     pressures = [p.name for p in made.face.spec.pressures]
     summary = {
         "bundle": str(made.bundle_dir),

@@ -224,6 +224,12 @@ def _solve(
 #: and the teeth instead of jumping through them.
 CONTACT_RAMP_FRAMES = 8
 
+#: Newton iterations at most per load step of the final forward solve (the worker's
+#: default is 50): where fibres relax below their tone they push, and projected Newton
+#: converges only linearly there. A pucker fitted by fascicle took 338 iterations from
+#: the rest state in one step (65 s at 27k tets).
+FORWARD_MAX_NEWTON_ITERATIONS = 500
+
 
 def _forward(
     worker: ModelWorker,
@@ -266,6 +272,7 @@ def _forward_ramp(
             for k in range(1, steps + 1)
         ],
         include_nodes=True,
+        newton=pb.NewtonSettings(max_iterations=FORWARD_MAX_NEWTON_ITERATIONS),
     )
     if contact:
         request.contact.CopyFrom(pb.ContactSettings(**contact))

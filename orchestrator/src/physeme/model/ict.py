@@ -42,7 +42,8 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   :data:`TEMPLATE_LANDMARKS`), each template depth interpolated between the bone
   interface and the skin, the peak stress scaled by ``muscle_stress_scale``;
   after them the ICT face's own muscles (:data:`ICT_MUSCLES`: incisivi, the lateral
-  cheek's SMAS lift and the risorius' lateral slips), placed the same way;
+  cheek's SMAS lift and the risorius' lateral slips), placed the same way; each fan
+  (three fibres) driven as three fascicles (:func:`fascicles`, ``IctOptions.fascicles``);
 * **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
   (:func:`marker_vertex_ids` reads the ids back), so a marker target can be read off
   any ICT-topology mesh (:func:`read_obj_vertices`).
@@ -212,6 +213,50 @@ def ict_muscles(place: Callable[[float, float, float], Vec3], names: Sequence[st
 
 
 # --- reading OBJ ------------------------------------------------------------------
+
+
+def fascicle_name(muscle: str, side: str, number: int) -> str:
+    """The name of fascicle ``number`` (1, 2, …) of ``muscle``: the number before the
+    side's suffix, ``zygomaticus_major_l`` → ``zygomaticus_major_2_l``, so the side
+    stays last and a prefix of the muscle's name is a prefix of its fascicles'."""
+    suffix = {"left": "_l", "right": "_r"}.get(side, "")
+    base = muscle.removesuffix(suffix) if suffix else muscle
+    return f"{base}_{number}{suffix}"
+
+
+FASCICLE_NAME = re.compile(r"^(.*)_\d+(_[lr])?$")
+
+
+def _fibres_by_muscle(muscle_set: Sequence[Muscle]) -> list[tuple[str, list[FloatArray]]]:
+    """(muscle, its fibres) with the fascicles of one muscle together, in order: the
+    preview draws a muscle in one colour, with one entry in its legend."""
+    grouped: dict[str, list[FloatArray]] = {}
+    for muscle in muscle_set:
+        match = FASCICLE_NAME.match(muscle.name)
+        name = "".join(g or "" for g in match.groups()) if match else muscle.name
+        grouped.setdefault(name, []).extend(np.array(f) for f in muscle.fibers)
+    return list(grouped.items())
+
+
+def fascicles(muscle_set: Sequence[Muscle]) -> list[Muscle]:
+    """Every muscle of several fibres (the template's fans) as separately driven
+    fascicles, one per fibre, in its place in the list (:func:`fascicle_name`). The
+    fibres are numbered across the fan, the right side's in the mirror order of the
+    left's, so fascicle k of a right muscle is the mirror image of the left's."""
+    out: list[Muscle] = []
+    for muscle in muscle_set:
+        if len(muscle.fibers) == 1:
+            out.append(muscle)
+            continue
+        # The template mirrors a left fan's points, which reverses the offsets across it.
+        fibres = muscle.fibers[::-1] if muscle.side == "right" else muscle.fibers
+        out += [
+            muscle.model_copy(
+                update={"name": fascicle_name(muscle.name, muscle.side, k), "fibers": [fibre]}
+            )
+            for k, fibre in enumerate(fibres, start=1)
+        ]
+    return out
 
 
 def read_obj(path: Path) -> tuple[FloatArray, list[list[int]]]:
@@ -641,6 +686,20 @@ class IctOptions:
     #: forward off the teeth instead of along them.
     sliding_lift_off: bool = True
     cheek_slides_below_mm: float = 40.0
+    #: Each muscle of several fibres (the template's fans, ICT_MUSCLES') is driven as
+    #: separate fascicles, one per fibre (:func:`fascicles`): a facial muscle is not one
+    #: motor unit (branches of the facial nerve reach different parts of one muscle, and
+    #: its parts contract apart, as the frontalis' medial and lateral parts do), and a
+    #: fan's fibres pull along different lines. 121 fibre actuators instead of 47.
+    #: Measured at 27k tets (smile, stretch, pucker, jawOpen | the six others' mean):
+    #: one drive per muscle 0.706 0.713 0.722 0.896 | 0.675, mouthClose 0.425 (over
+    #: jawOpen 0.493); by fascicle (the default) 0.759 0.769 0.751 0.913 | 0.761,
+    #: mouthClose 0.431 (0.509). A linear estimate (each actuator's response at rest,
+    #: bounded least squares) found it first: the fits without fascicles had reached
+    #: its ceiling (six others 0.688), by fascicle it is 0.763, and no stiffer skin,
+    #: finer mesh, held muscle origins or stronger muscles raised it by more than
+    #: 0.02; splitting the orbicularis oris' segments into halves too: 0.006 more.
+    fascicles: bool = True
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
     #: The passive fibre curve of every muscle at this × the template muscle's own
@@ -1219,6 +1278,9 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
     def by_prefix(name: str, table: dict[str, float], default: float) -> float:
         return next((v for prefix, v in table.items() if name.startswith(prefix)), default)
 
+    def driven_muscles(fibred: list[Muscle]) -> list[Muscle]:
+        return fascicles(fibred) if options.fascicles else fibred
+
     def stress_scale(name: str) -> float:
         return options.muscle_stress_scale * by_prefix(name, options.muscle_stress_by_prefix, 1.0)
 
@@ -1232,7 +1294,7 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
                 * options.passive_stress_scale,
             }
         )
-        for m in [*muscles(place), *ict_muscles(place, options.extra_muscles)]
+        for m in driven_muscles([*muscles(place), *ict_muscles(place, options.extra_muscles)])
     ]
     fibre_points = np.array([p for m in muscle_set for f in m.fibers for p in f])
     winding = _winding_numbers(vertices, all_faces, fibre_points)
@@ -1349,7 +1411,7 @@ def import_ict(
         spec_dir / "preview.png",
         face.vertices,
         face.faces[face.regions == REGIONS.index("skin")],
-        [(m.name, [np.array(f) for f in m.fibers]) for m in face.spec.muscles],
+        _fibres_by_muscle(face.spec.muscles),
         np.array([m.position for m in face.spec.markers]),
         np.array([m.rigid for m in face.spec.markers]),
         title=f"ICT-FaceKit face (spec for ~{target_tets} tets)",
