@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 import typer
@@ -307,6 +307,100 @@ def fit_shape_command(
         or "activations: none of magnitude 0.005 or more"
     )
     console.print(f"picture: {picture}")
+
+
+@app.command("response")
+def response_command(
+    bundle: Annotated[
+        Path, typer.Argument(help="A model bundle imported by `physeme model import-ict`.")
+    ],
+    targets: Annotated[
+        list[Path], typer.Argument(help="ICT-topology OBJs (e.g. ICT-FaceKit expression shapes).")
+    ],
+    add: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--add",
+            help="A shape whose displacement from the neutral is added to every TARGET's "
+            "(repeatable), as in fit-shape.",
+        ),
+    ] = None,
+    amplitude: Annotated[
+        float,
+        typer.Option(min=0.01, max=1.0, help="Activation each actuator's response is solved at."),
+    ] = 0.5,
+    output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
+        OutputFormat.table
+    ),
+) -> None:
+    """How much of each TARGET the model's actuators can explain at all (minutes, not
+    the hour of the fits).
+
+    Solves each actuator's response alone at rest (and the jaw's opening and slides),
+    then for each TARGET the bounded linear least squares of its displacement against
+    them: `explained` within the model's activation ranges, and with every activation
+    in [-1, 1] (what more relaxation or force could add). The fits of fit-shape come
+    close to the first: a change to the model that does not raise it will not raise
+    the fits.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from physeme.cli.common import err_console
+    from physeme.model.fit import combined_target_mm, target_markers_mm
+    from physeme.model.response import actuator_responses, explained
+
+    model = read_bundle(bundle)
+    shapes = [
+        (path, target_markers_mm(model, combined_target_mm(path, add or ()), path))
+        for path in targets
+    ]
+    with Progress(
+        TextColumn("actuator responses"), BarColumn(), MofNCompleteColumn(), console=err_console
+    ) as bar:
+        task = bar.add_task("responses", total=None)
+        responses = actuator_responses(
+            bundle,
+            amplitude,
+            on_column=lambda done, total: bar.update(task, completed=done, total=total),
+        )
+    rows: list[dict[str, Any]] = []
+    for path, target_mm in shapes:
+        in_range, _ = explained(responses, target_mm)
+        whole, _ = explained(responses, target_mm, whole_range=True)
+        moved = np.linalg.norm(target_mm - responses.neutral_mm, axis=1)
+        rows.append(
+            {
+                "target": str(path),
+                "displacement_rms_mm": float(np.sqrt(np.mean(moved**2))),
+                "explained": in_range,
+                "explained_whole_range": whole,
+            }
+        )
+    summary = {
+        "model": str(bundle),
+        "added": [str(p) for p in add or ()],
+        "actuators": len(responses.names) - 3,
+        "amplitude": amplitude,
+        "seconds": responses.seconds,
+        "targets": rows,
+    }
+    if output is OutputFormat.json:
+        print_json(summary)
+        return
+    table = Table(
+        title=f"linear ceiling of {bundle} ({summary['actuators']} actuators + jaw, "
+        f"responses in {responses.seconds:.0f} s)"
+    )
+    for column in ("target", "moved (mm RMS)", "explained", "activations in [-1, 1]"):
+        table.add_column(column, justify="left" if column == "target" else "right")
+    for row in rows:
+        table.add_row(
+            Path(row["target"]).name,
+            f"{row['displacement_rms_mm']:.2f}",
+            f"{row['explained']:.3f}",
+            f"{row['explained_whole_range']:.3f}",
+        )
+    console.print(table)
 
 
 @app.command("import-artisynth")
