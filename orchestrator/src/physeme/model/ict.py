@@ -212,9 +212,6 @@ def ict_muscles(place: Callable[[float, float, float], Vec3], names: Sequence[st
     return out
 
 
-# --- reading OBJ ------------------------------------------------------------------
-
-
 def fascicle_name(muscle: str, side: str, number: int) -> str:
     """The name of fascicle ``number`` (1, 2, …) of ``muscle``: the number before the
     side's suffix, ``zygomaticus_major_l`` → ``zygomaticus_major_2_l``, so the side
@@ -257,6 +254,9 @@ def fascicles(muscle_set: Sequence[Muscle]) -> list[Muscle]:
             for k, fibre in enumerate(fibres, start=1)
         ]
     return out
+
+
+# --- reading OBJ ------------------------------------------------------------------
 
 
 def read_obj(path: Path) -> tuple[FloatArray, list[list[int]]]:
