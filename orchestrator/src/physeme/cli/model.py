@@ -347,7 +347,7 @@ def response_command(
 
     from physeme.cli.common import err_console
     from physeme.model.fit import combined_target_mm, target_markers_mm
-    from physeme.model.response import actuator_responses, explained
+    from physeme.model.response import JAW_PARAMETERS, actuator_responses, explained
 
     model = read_bundle(bundle)
     shapes = [
@@ -379,7 +379,7 @@ def response_command(
     summary = {
         "model": str(bundle),
         "added": [str(p) for p in add or ()],
-        "actuators": len(responses.names) - 3,
+        "actuators": len(responses.names) - len(JAW_PARAMETERS),
         "amplitude": amplitude,
         "seconds": responses.seconds,
         "targets": rows,

@@ -46,6 +46,7 @@ from physeme.model.ict import (
 from physeme.settings import WorkerSettings
 from physeme.store.results import FrameRow
 from physeme.v1 import worker_pb2 as pb
+from physeme.worker.forward import build_forward_request, run_forward
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -224,9 +225,9 @@ def _solve(
 #: and the teeth instead of jumping through them.
 CONTACT_RAMP_FRAMES = 8
 
-#: Newton iterations at most per load step of the final forward solve (the worker's
-#: default is 50): where fibres relax below their tone they push, and projected Newton
-#: converges only linearly there. A pucker fitted by fascicle took 338 iterations from
+#: Newton iterations at most per load step of the final forward solve (and of each of
+#: ``physeme model response``'s; the worker's default is 50): where fibres relax below
+#: their tone they push, and projected Newton converges only linearly there. A pucker fitted by fascicle took 338 iterations from
 #: the rest state in one step (65 s at 27k tets).
 FORWARD_MAX_NEWTON_ITERATIONS = 500
 
@@ -264,34 +265,17 @@ def _forward_ramp(
 ) -> tuple[FloatArray, FloatArray]:
     """:func:`_forward` along ``steps`` equal steps from the rest state, each frame
     warm-started from the one before."""
-    request = pb.Forward(
-        frames=[
-            pb.ForwardInput(
-                activations=(activations * k / steps).tolist(), jaw=(jaw * k / steps).tolist()
-            )
-            for k in range(1, steps + 1)
-        ],
-        include_nodes=True,
-        newton=pb.NewtonSettings(max_iterations=FORWARD_MAX_NEWTON_ITERATIONS),
-    )
+    ramp = np.arange(1, steps + 1)[:, None] / steps
+    request = build_forward_request(activations * ramp, jaw * ramp, include_nodes=True)
+    request.newton.max_iterations = FORWARD_MAX_NEWTON_ITERATIONS
     if contact:
         request.contact.CopyFrom(pb.ContactSettings(**contact))
-    markers: FloatArray | None = None
-    nodes: FloatArray | None = None
-    for reply in worker.process.stream(
-        request, is_last=lambda r: r.HasField("forward_done"), timeout_per_reply=timeout_s
-    ):
-        if reply.HasField("forward_frame"):
-            frame = reply.forward_frame
-            markers = np.frombuffer(frame.marker_positions, dtype="<f8").reshape(-1, 3) * 1e3
-            nodes = np.frombuffer(frame.node_positions, dtype="<f8").reshape(-1, 3) * 1e3
-        elif reply.forward_done.failed_frames:
-            raise _ForwardFailedError(
-                "the forward solve at the fitted activations did not converge"
-            )
-    if markers is None or nodes is None:
+    result = run_forward(worker.process, request, timeout_per_frame_s=timeout_s)
+    if result.failed_frames:
+        raise _ForwardFailedError("the forward solve at the fitted activations did not converge")
+    if result.nodes_m is None or not len(result.markers_m):
         raise PhysemeError("the worker sent no forward frame")
-    return markers, nodes
+    return result.markers_m[-1] * 1e3, result.nodes_m[-1] * 1e3
 
 
 def fit_shape(

@@ -30,6 +30,7 @@ import numpy.typing as npt
 
 from physeme.errors import PhysemeError
 from physeme.model.bundle import ModelBundle, read_bundle
+from physeme.model.fit import FORWARD_MAX_NEWTON_ITERATIONS
 from physeme.settings import WorkerSettings
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker import WorkerProcess
@@ -44,9 +45,6 @@ JAW_PARAMETERS: tuple[tuple[str, float], ...] = (
     ("slide_left", 1e-3),
     ("slide_right", 1e-3),
 )
-#: Newton iterations at most per load step of each forward solve (the worker's default
-#: is 50; a relaxed fibre pushes and projected Newton then converges only linearly).
-MAX_NEWTON_ITERATIONS = 500
 
 
 @dataclass(frozen=True)
@@ -127,7 +125,7 @@ def actuator_responses(
                 step = JAW_PARAMETERS[k - actuators][1]
                 jaw[0, k - actuators] = step
             request = build_forward_request(activations, jaw)
-            request.newton.max_iterations = MAX_NEWTON_ITERATIONS
+            request.newton.max_iterations = FORWARD_MAX_NEWTON_ITERATIONS
             result = run_forward(worker, request, timeout_per_frame_s=timeout_s)
             if result.failed_frames:
                 raise PhysemeError(f"the forward solve of {name} alone did not converge")
