@@ -47,8 +47,9 @@ TETS = 27000  # the size the fit table was measured at
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
     "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.43]; "
-    "over jawOpen (fit-shape --add, as a rig combines them) the fit opens the jaw less than "
-    "the target, the saturated orbicularis unable to close the lips over more [0.51]",
+    "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
+    "3 mm above its rest while the chin drops 22 mm, and the fit trades one for the other, "
+    "the jaw opened 9° [0.52]",
 }
 
 
@@ -110,34 +111,45 @@ def test_import_writes_a_valid_model_on_ict_vertices(
 
     model = read_bundle(imported)
     assert 0.5 * TETS < len(model.tets) < 3 * TETS
+
     # The template's 39 muscles, then the ICT face's own (both sides), each fan driven
     # as one fascicle per fibre, each with tets, and last the intraoral pressure (no
     # tets: it pushes on the mouth's free surface).
+    # Five fibres across each fan, three across the brow's (its coarse mesh resolves
+    # no more).
+    def across(name: str) -> range:
+        return range(
+            1, 4 if name.startswith(("corrugator", "frontalis", "procerus")) else 6
+        )
+
     fibre_muscles = [
         name
         for m in template_muscles()
         for name in (
             [m.name]
             if len(m.fibers) == 1
-            else [fascicle_name(m.name, m.side, k) for k in (1, 2, 3)]
+            else [fascicle_name(m.name, m.side, k) for k in across(m.name)]
         )
     ] + [
-        f"{name}_{k}_{side}" for name in ICT_MUSCLES for side in "lr" for k in (1, 2, 3)
+        f"{name}_{k}_{side}"
+        for name in ICT_MUSCLES
+        for side in "lr"
+        for k in across(name)
     ]
-    assert len(fibre_muscles) == 121
+    assert len(fibre_muscles) == 185
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
     )
     fibre = len(fibre_muscles)
-    assert counts[:fibre].min() >= 3, dict(zip(model.muscle_names, counts, strict=True))
+    assert counts[:fibre].min() >= 2, dict(zip(model.muscle_names, counts, strict=True))
     assert (counts[fibre:] == 0).all()
     # The muscles carry their resting tone, the orbicularis oris and its incisivi
     # (which hold the lips closed at rest) the most, the pressures none: a muscle may
     # relax below its tone, down to −tone, and contract up to 1 − tone.
     options = IctOptions()
     lips = [n.startswith(("orbicularis_oris", "incisivus")) for n in fibre_muscles]
-    assert sum(lips) == 8 + 4 * 3  # the orbicularis' segments, the incisivi's fascicles
+    assert sum(lips) == 8 + 4 * 5  # the orbicularis' segments, the incisivi's fascicles
     tones = np.where(
         lips, options.rest_tone_by_prefix["orbicularis_oris"], options.rest_tone
     )
@@ -263,9 +275,9 @@ def test_fit_recovers_a_shape_the_model_made(
     resting tone) is fitted to a fraction of a mm."""
     model = read_bundle(imported)
     activations = np.zeros(len(model.muscle_names))
-    activations[model.muscle_names.index("zygomaticus_major_2_l")] = 0.6
+    activations[model.muscle_names.index("zygomaticus_major_3_l")] = 0.6
     activations[model.muscle_names.index("orbicularis_oris_peripheral_lower_r")] = 0.4
-    relaxed = model.muscle_names.index("depressor_anguli_oris_2_l")
+    relaxed = model.muscle_names.index("depressor_anguli_oris_3_l")
     activations[relaxed] = 0.5 * model.activation_lower[relaxed]
     jaw = np.array([np.radians(6.0), 0.0, 0.0])
     request = pb.Forward(
@@ -348,8 +360,35 @@ def test_fit_shape_explains_the_expression(
         1 - fit["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 121 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 185 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
+
+
+def test_fans_carry_as_many_fibres_as_asked() -> None:
+    """A fan of more fibres spans the same width: its outer fibres are the three-fibre
+    fan's outer ones and its middle one the middle; the others keep three."""
+
+    def five_across_the_zygomaticus(name: str) -> int:
+        return 5 if name == "zygomaticus_major" else 3
+
+    three = {m.name: m for m in template_muscles()}
+    five = {m.name: m for m in template_muscles(fan_fibres=five_across_the_zygomaticus)}
+    assert three.keys() == five.keys()
+    for name, muscle in five.items():
+        fibres = [np.array(f) for f in muscle.fibers]
+        reference = [np.array(f) for f in three[name].fibers]
+        if not name.startswith("zygomaticus_major"):
+            assert len(fibres) == len(reference)
+            continue
+        assert len(fibres) == 5 and len(reference) == 3
+        for k, r in ((0, 0), (2, 1), (4, 2)):
+            np.testing.assert_allclose(fibres[k], reference[r], atol=1e-9)
+        # The added fibres lie between their neighbours, a quarter of the fan apart.
+        gaps = [
+            np.linalg.norm(fibres[k + 1] - fibres[k], axis=1).mean() for k in range(4)
+        ]
+        np.testing.assert_allclose(gaps, gaps[0], rtol=0.2)
+        assert gaps[0] > 0.5
 
 
 def test_fascicles_drive_each_fibre_of_a_fan_on_its_own() -> None:
@@ -400,7 +439,10 @@ def test_whole_muscles_keep_one_drive_per_muscle(ict_dir: Path, tmp_path: Path) 
     extra = [f"{name}_{side}" for name in ICT_MUSCLES for side in "lr"]
     names = [m.name for m in face.spec.muscles]
     assert names == [m.name for m in template_muscles()] + extra
-    assert [len(m.fibers) for m in face.spec.muscles[:2]] == [3, 3]
+    # One drive per muscle, all the fan's fibres in it.
+    assert [len(m.fibers) for m in face.spec.muscles[:2]] == [
+        IctOptions().fan_fibres
+    ] * 2
 
 
 def test_combined_target_adds_the_displacements_of_the_added_shapes(

@@ -19,6 +19,7 @@ from physeme.model.generate import (
     generate_face,
     surface_spacing_for,
 )
+from physeme.model.ict import IctOptions
 from physeme.model.render import render_views
 from physeme.model.spec import REGIONS
 from physeme.settings import find_executable
@@ -179,10 +180,20 @@ def import_ict_command(
         typer.Option(
             "--fascicles/--whole-muscles",
             help="Drive each fibre of a fan muscle as its own fascicle "
-            "(zygomaticus_major_1_l … _3_l; 121 muscle actuators), or each muscle as one "
+            "(zygomaticus_major_1_l … _5_l; 185 muscle actuators), or each muscle as one "
             "(47).",
         ),
     ] = True,
+    fan_fibres: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            max=9,
+            help="Fibres across each fan muscle of the lower and mid face (the brow's "
+            "keep 3): 3 gives 121 fascicles. At 27k tets the narrowest of 5 hold 2 tets; "
+            "a fibre that holds none is refused by the builder (a finer --tets helps).",
+        ),
+    ] = IctOptions().fan_fibres,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
     ),
@@ -198,7 +209,7 @@ def import_ict_command(
     so `physeme model fit-shape` can read targets off any ICT expression mesh. A
     preview PNG is written into the spec directory.
     """
-    from physeme.model.ict import IctOptions, import_ict
+    from physeme.model.ict import import_ict
 
     made = import_ict(
         ict_dir,
@@ -206,7 +217,7 @@ def import_ict_command(
         target_tets=tets,
         spec_dir=spec,
         force=force,
-        options=IctOptions(fascicles=fascicles),
+        options=IctOptions(fascicles=fascicles, fan_fibres=fan_fibres),
     )
     pressures = [p.name for p in made.face.spec.pressures]
     summary = {

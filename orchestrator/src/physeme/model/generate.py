@@ -296,11 +296,15 @@ def _line(
     return out
 
 
+#: Fibres across each fan of the muscle template (the generated face's).
+FAN_FIBRES = 3
+
+
 def _fan(
     start: tuple[float, float, float],
     end: tuple[float, float, float],
     spread_mm: float,
-    count: int = 3,
+    count: int = FAN_FIBRES,
     place: Placement = point_in_flesh,
 ) -> list[list[Vec3]]:
     """Parallel fibres offset perpendicular to the muscle's line in the (x, y) plane."""
@@ -330,13 +334,18 @@ def _curve(
 SIDES: tuple[tuple[Literal["left", "right"], float], ...] = (("left", 1.0), ("right", -1.0))
 
 
-def muscles(place: Placement = point_in_flesh) -> list[Muscle]:
+def muscles(
+    place: Placement = point_in_flesh, fan_fibres: Callable[[str], int] | None = None
+) -> list[Muscle]:
     """The 39 muscles of the muscle template (15 bilateral pairs, 8 orbicularis oris
     segments, procerus), origin → insertion in (x, y, depth) with depth 0 at bone.
 
     The template is written in the generated face's frame; ``place`` puts each
     template point into a face (default: the generated face itself), so every face
-    model built by the project carries the same muscles with the same names."""
+    model built by the project carries the same muscles with the same names.
+    ``fan_fibres(name)``: the fibres across the fan of the muscle ``name`` (without its
+    side), FAN_FIBRES by default (a finer mesh can carry more, each driven apart)."""
+    fibres = fan_fibres or (lambda _name: FAN_FIBRES)
     out: list[Muscle] = []
     # (name, origin (x, y, depth), insertion, radius mm, fan spread mm) for the left side.
     pairs: list[
@@ -366,7 +375,7 @@ def muscles(place: Placement = point_in_flesh) -> list[Muscle]:
                     name=f"{name}_{side[0]}",
                     side=side,
                     radius_mm=radius,
-                    fibers=_fan(o, i, spread, place=place),
+                    fibers=_fan(o, i, spread, fibres(name), place=place),
                 )
             )
     angle = np.linspace(0.0, 2.0 * np.pi, 24)
@@ -400,7 +409,7 @@ def muscles(place: Placement = point_in_flesh) -> list[Muscle]:
             name="procerus",
             side="center",
             radius_mm=3.0,
-            fibers=_fan((0, 66, 0.3), (0, 86, 0.5), 6, place=place),
+            fibers=_fan((0, 66, 0.3), (0, 86, 0.5), 6, fibres("procerus"), place=place),
         )
     )
     return out

@@ -43,7 +43,8 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   interface and the skin, the peak stress scaled by ``muscle_stress_scale``;
   after them the ICT face's own muscles (:data:`ICT_MUSCLES`: incisivi, the lateral
   cheek's SMAS lift and the risorius' lateral slips), placed the same way; each fan
-  (three fibres) driven as three fascicles (:func:`fascicles`, ``IctOptions.fascicles``);
+  (five fibres, the brow's three: ``IctOptions.fan_fibres``) driven fibre by fibre, as
+  fascicles (:func:`fascicles`, ``IctOptions.fascicles``);
 * **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
   (:func:`marker_vertex_ids` reads the ids back), so a marker target can be read off
   any ICT-topology mesh (:func:`read_obj_vertices`).
@@ -59,7 +60,7 @@ import json
 import math
 import re
 from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -72,6 +73,7 @@ from scipy.spatial import cKDTree  # type: ignore[import-untyped]
 from physeme.errors import PhysemeError
 from physeme.model.generate import (
     CHEEK_BAND,
+    FAN_FIBRES,
     MOUTH_HALF_WIDTH,
     OCCLUSAL_Y,
     SIDES,
@@ -190,9 +192,15 @@ ICT_MUSCLES: dict[
 }
 
 
-def ict_muscles(place: Callable[[float, float, float], Vec3], names: Sequence[str]) -> list[Muscle]:
+def ict_muscles(
+    place: Callable[[float, float, float], Vec3],
+    names: Sequence[str],
+    fan_fibres: Callable[[str], int] | None = None,
+) -> list[Muscle]:
     """The ICT face's muscles beyond the template (:data:`ICT_MUSCLES`, both sides),
-    placed like the template's (``place``: template (x, y, depth) → face, mm)."""
+    placed like the template's (``place``: template (x, y, depth) → face, mm;
+    ``fan_fibres(name)``: the fibres across the fan, FAN_FIBRES by default)."""
+    fibres = fan_fibres or (lambda _name: FAN_FIBRES)
     out: list[Muscle] = []
     for name in names:
         if name not in ICT_MUSCLES:
@@ -206,7 +214,7 @@ def ict_muscles(place: Callable[[float, float, float], Vec3], names: Sequence[st
                     name=f"{name}_{side[0]}",
                     side=side,
                     radius_mm=radius,
-                    fibers=_fan(o, i, spread, place=place),
+                    fibers=_fan(o, i, spread, fibres(name), place=place),
                 )
             )
     return out
@@ -690,16 +698,32 @@ class IctOptions:
     #: separate fascicles, one per fibre (:func:`fascicles`): a facial muscle is not one
     #: motor unit (branches of the facial nerve reach different parts of one muscle, and
     #: its parts contract apart, as the frontalis' medial and lateral parts do), and a
-    #: fan's fibres pull along different lines. 121 fibre actuators instead of 47.
-    #: Measured at 27k tets (smile, stretch, pucker, jawOpen | the six others' mean):
-    #: one drive per muscle 0.706 0.713 0.722 0.896 | 0.675, mouthClose 0.425 (over
-    #: jawOpen 0.493); by fascicle (the default) 0.759 0.769 0.751 0.913 | 0.761,
+    #: fan's fibres pull along different lines. With three fibres per fan, 121 fibre
+    #: actuators instead of 47, measured at 27k tets (smile, stretch, pucker, jawOpen |
+    #: the six others' mean): one drive per muscle 0.706 0.713 0.722 0.896 | 0.675,
+    #: mouthClose 0.425 (over jawOpen 0.493); by fascicle 0.759 0.769 0.751 0.913 | 0.761,
     #: mouthClose 0.431 (0.509). A linear estimate (each actuator's response at rest,
     #: bounded least squares) found it first: the fits without fascicles had reached
     #: its ceiling (six others 0.688), by fascicle it is 0.763, and no stiffer skin,
     #: finer mesh, held muscle origins or stronger muscles raised it by more than
     #: 0.02; splitting the orbicularis oris' segments into halves too: 0.006 more.
     fascicles: bool = True
+    #: Fibres across each fan of the template (the generated face has FAN_FIBRES), each
+    #: a fascicle of its own: the fits' residuals are not one missing motion shared by
+    #: the shapes (their first principal component holds 30 % of it) but fine detail
+    #: beside the mouth, which finer actuation reaches. 185 fibre actuators instead of
+    #: 121. Measured at 27k tets (smile, stretch, pucker, jawOpen | the six others'
+    #: mean): 3 fibres 0.759 0.769 0.751 0.913 | 0.761; 5 (the default) 0.812 0.803
+    #: 0.781 0.924 | 0.797, mouthClose 0.433 (over jawOpen 0.519). 7 leave a
+    #: corrugator fascicle without a tet at 27k, and 5 in the brow one without a tet at
+    #: the coarsest face (~17k tets), whose brow the mesh resolves coarsely (11 mm skin
+    #: spacing); in the mouth's muscles the narrowest of 5 hold 2 tets at 27k ...
+    fan_fibres: int = 5
+    #: ... except for the muscles whose name starts with a key (the first matching key
+    #: counts): the brow's keep 3.
+    fan_fibres_by_prefix: dict[str, int] = field(
+        default_factory=lambda: {"corrugator": 3, "frontalis": 3, "procerus": 3}
+    )
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
     #: The passive fibre curve of every muscle at this × the template muscle's own
@@ -1275,11 +1299,14 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
                 return (float(p[0]), float(p[1]), float(p[2]))
         raise IctError(f"template point ({x:.1f}, {y:.1f}) falls off the imported face")
 
-    def by_prefix(name: str, table: dict[str, float], default: float) -> float:
+    def by_prefix(name: str, table: Mapping[str, float], default: float) -> float:
         return next((v for prefix, v in table.items() if name.startswith(prefix)), default)
 
     def driven_muscles(fibred: list[Muscle]) -> list[Muscle]:
         return fascicles(fibred) if options.fascicles else fibred
+
+    def fan_fibres(name: str) -> int:
+        return int(by_prefix(name, options.fan_fibres_by_prefix, options.fan_fibres))
 
     def stress_scale(name: str) -> float:
         return options.muscle_stress_scale * by_prefix(name, options.muscle_stress_by_prefix, 1.0)
@@ -1294,7 +1321,12 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
                 * options.passive_stress_scale,
             }
         )
-        for m in driven_muscles([*muscles(place), *ict_muscles(place, options.extra_muscles)])
+        for m in driven_muscles(
+            [
+                *muscles(place, fan_fibres),
+                *ict_muscles(place, options.extra_muscles, fan_fibres),
+            ]
+        )
     ]
     fibre_points = np.array([p for m in muscle_set for f in m.fibers for p in f])
     winding = _winding_numbers(vertices, all_faces, fibre_points)
