@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 from pathlib import Path
@@ -19,7 +20,6 @@ from physeme.model.generate import (
     generate_face,
     surface_spacing_for,
 )
-from physeme.model.ict import IctOptions
 from physeme.model.render import render_views
 from physeme.model.spec import REGIONS
 from physeme.settings import find_executable
@@ -185,15 +185,17 @@ def import_ict_command(
         ),
     ] = True,
     fan_fibres: Annotated[
-        int,
+        int | None,
         typer.Option(
             min=1,
             max=9,
+            show_default=False,
             help="Fibres across each fan muscle of the lower and mid face (the brow's "
-            "keep 3): 3 gives 121 fascicles. At 27k tets the narrowest of 5 hold 2 tets; "
-            "a fibre that holds none is refused by the builder (a finer --tets helps).",
+            "keep 3; default 5, IctOptions.fan_fibres): 3 gives 121 fascicles. At 27k tets "
+            "the narrowest of 5 hold 2 tets; a fibre that holds none is refused by the "
+            "builder (a finer --tets helps).",
         ),
-    ] = IctOptions().fan_fibres,
+    ] = None,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (
         OutputFormat.table
     ),
@@ -209,15 +211,18 @@ def import_ict_command(
     so `physeme model fit-shape` can read targets off any ICT expression mesh. A
     preview PNG is written into the spec directory.
     """
-    from physeme.model.ict import import_ict
+    from physeme.model.ict import IctOptions, import_ict
 
+    options = IctOptions(fascicles=fascicles)
+    if fan_fibres is not None:
+        options = dataclasses.replace(options, fan_fibres=fan_fibres)
     made = import_ict(
         ict_dir,
         out,
         target_tets=tets,
         spec_dir=spec,
         force=force,
-        options=IctOptions(fascicles=fascicles, fan_fibres=fan_fibres),
+        options=options,
     )
     pressures = [p.name for p in made.face.spec.pressures]
     summary = {

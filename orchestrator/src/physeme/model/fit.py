@@ -227,8 +227,9 @@ CONTACT_RAMP_FRAMES = 8
 
 #: Newton iterations at most per load step of the final forward solve (and of each of
 #: ``physeme model response``'s; the worker's default is 50): where fibres relax below
-#: their tone they push, and projected Newton converges only linearly there. A pucker fitted by fascicle took 338 iterations from
-#: the rest state in one step (65 s at 27k tets).
+#: their tone they push, and projected Newton converges only linearly there. A pucker
+#: fitted by fascicle took 338 iterations from the rest state in one step (65 s at 27k
+#: tets).
 FORWARD_MAX_NEWTON_ITERATIONS = 500
 
 

@@ -300,6 +300,11 @@ def _line(
 FAN_FIBRES = 3
 
 
+def template_fan_fibres(name: str) -> int:
+    """The fibres across the fan of muscle ``name`` in the template: FAN_FIBRES."""
+    return FAN_FIBRES
+
+
 def _fan(
     start: tuple[float, float, float],
     end: tuple[float, float, float],
@@ -335,7 +340,7 @@ SIDES: tuple[tuple[Literal["left", "right"], float], ...] = (("left", 1.0), ("ri
 
 
 def muscles(
-    place: Placement = point_in_flesh, fan_fibres: Callable[[str], int] | None = None
+    place: Placement = point_in_flesh, fan_fibres: Callable[[str], int] = template_fan_fibres
 ) -> list[Muscle]:
     """The 39 muscles of the muscle template (15 bilateral pairs, 8 orbicularis oris
     segments, procerus), origin → insertion in (x, y, depth) with depth 0 at bone.
@@ -345,7 +350,6 @@ def muscles(
     model built by the project carries the same muscles with the same names.
     ``fan_fibres(name)``: the fibres across the fan of the muscle ``name`` (without its
     side), FAN_FIBRES by default (a finer mesh can carry more, each driven apart)."""
-    fibres = fan_fibres or (lambda _name: FAN_FIBRES)
     out: list[Muscle] = []
     # (name, origin (x, y, depth), insertion, radius mm, fan spread mm) for the left side.
     pairs: list[
@@ -375,7 +379,7 @@ def muscles(
                     name=f"{name}_{side[0]}",
                     side=side,
                     radius_mm=radius,
-                    fibers=_fan(o, i, spread, fibres(name), place=place),
+                    fibers=_fan(o, i, spread, fan_fibres(name), place=place),
                 )
             )
     angle = np.linspace(0.0, 2.0 * np.pi, 24)
@@ -409,7 +413,7 @@ def muscles(
             name="procerus",
             side="center",
             radius_mm=3.0,
-            fibers=_fan((0, 66, 0.3), (0, 86, 0.5), 6, fibres("procerus"), place=place),
+            fibers=_fan((0, 66, 0.3), (0, 86, 0.5), 6, fan_fibres("procerus"), place=place),
         )
     )
     return out

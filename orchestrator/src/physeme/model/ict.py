@@ -73,13 +73,13 @@ from scipy.spatial import cKDTree  # type: ignore[import-untyped]
 from physeme.errors import PhysemeError
 from physeme.model.generate import (
     CHEEK_BAND,
-    FAN_FIBRES,
     MOUTH_HALF_WIDTH,
     OCCLUSAL_Y,
     SIDES,
     _fan,
     _inner_regions,
     muscles,
+    template_fan_fibres,
     tissue_depth,
 )
 from physeme.model.spec import (
@@ -195,12 +195,11 @@ ICT_MUSCLES: dict[
 def ict_muscles(
     place: Callable[[float, float, float], Vec3],
     names: Sequence[str],
-    fan_fibres: Callable[[str], int] | None = None,
+    fan_fibres: Callable[[str], int] = template_fan_fibres,
 ) -> list[Muscle]:
     """The ICT face's muscles beyond the template (:data:`ICT_MUSCLES`, both sides),
     placed like the template's (``place``: template (x, y, depth) → face, mm;
-    ``fan_fibres(name)``: the fibres across the fan, FAN_FIBRES by default)."""
-    fibres = fan_fibres or (lambda _name: FAN_FIBRES)
+    ``fan_fibres(name)``: the fibres across the fan, the template's by default)."""
     out: list[Muscle] = []
     for name in names:
         if name not in ICT_MUSCLES:
@@ -214,7 +213,7 @@ def ict_muscles(
                     name=f"{name}_{side[0]}",
                     side=side,
                     radius_mm=radius,
-                    fibers=_fan(o, i, spread, fibres(name), place=place),
+                    fibers=_fan(o, i, spread, fan_fibres(name), place=place),
                 )
             )
     return out
