@@ -334,12 +334,16 @@ TEST_F(LoadModelTest, ForwardThenInvertShardStreamFramesAndAFinalReply) {
   v1::Envelope bad = invert;
   bad.set_request_id(4);
   bad.mutable_invert_shard()->set_marker_count(static_cast<uint32_t>(markers + 1));
+  // A tolerance the solver cannot use is refused, not replaced by the default.
+  v1::Envelope bad_tolerance = invert;
+  bad_tolerance.set_request_id(5);
+  bad_tolerance.mutable_invert_shard()->mutable_settings()->set_function_tolerance(-1e-3);
   io::StringSource input2(Frame(LoadPath(1, (*dir_ / "bundle").string())) + Frame(invert) +
-                          Frame(bad));
+                          Frame(bad) + Frame(bad_tolerance));
   io::StringSink output2;
   EXPECT_EQ(server.Serve(&input2, &output2), kExitOk);
   replies = ReadAll(output2.bytes());
-  ASSERT_EQ(replies.size(), 6u);  // ModelLoaded, 3 InverseFrame, ShardDone, Error
+  ASSERT_EQ(replies.size(), 7u);  // ModelLoaded, 3 InverseFrame, ShardDone, 2 Errors
   for (int f = 0; f < 3; ++f) {
     const v1::InverseFrame& frame = replies[1 + f].inverse_frame();
     EXPECT_EQ(frame.frame(), static_cast<uint32_t>(100 + f));
@@ -359,6 +363,11 @@ TEST_F(LoadModelTest, ForwardThenInvertShardStreamFramesAndAFinalReply) {
   ASSERT_TRUE(replies[5].has_error());
   EXPECT_EQ(replies[5].error().code(), v1::Error::INVALID_ARGUMENT);
   EXPECT_NE(replies[5].error().message().find("marker_count"), std::string::npos);
+  ASSERT_TRUE(replies[6].has_error());
+  EXPECT_EQ(replies[6].request_id(), 5u);
+  EXPECT_EQ(replies[6].error().code(), v1::Error::INVALID_ARGUMENT);
+  EXPECT_NE(replies[6].error().message().find("LM tolerances"), std::string::npos)
+      << replies[6].error().message();
 }
 
 }  // namespace

@@ -687,6 +687,8 @@ void RunInvertShard(const inverse::FaceModel& model, const v1::ModelBundle& bund
   if (s.jaw_prior_weight() > 0) options.jaw_prior_weight = s.jaw_prior_weight();
   if (s.max_lm_iterations() > 0) options.max_lm_iterations = static_cast<int>(s.max_lm_iterations());
   if (s.max_marker_rms_mm() > 0) options.max_marker_rms_mm = s.max_marker_rms_mm();
+  // 0 = default; a negative or NaN one is refused by IsValid below.
+  if (s.function_tolerance() != 0) options.function_tolerance = s.function_tolerance();
   options.marker_weights.assign(s.marker_weights().begin(), s.marker_weights().end());
   options.fit_rigid_markers = s.fit_rigid_markers();
   switch (s.jacobian_policy()) {

@@ -60,6 +60,12 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "small_activation_weight": 1e-3,
     "jaw_prior_weight": 1e-6,
     "max_lm_iterations": 40,
+    # From the rest state the cost falls by orders of magnitude; a step the trust
+    # region shortened after a rejected one may lower it by under the worker's 1e-3,
+    # which stopped a pucker after 2 LM steps at explained 0.46 (restarted: 0.76; with
+    # 1e-6: 0.77, and the table's pucker 0.80 instead of 0.78). The stop is then the
+    # stationarity test on the free coordinates, or the cap.
+    "function_tolerance": 1e-6,
     "max_marker_rms_mm": 1e4,
     # One shape far from the rest state: the Jacobian changes along the way.
     "jacobian_policy": "EXACT",
