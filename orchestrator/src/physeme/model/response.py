@@ -14,7 +14,13 @@ minutes, before the fits of an hour: what matters is how much it raises the ceil
 The responses are secants (the forward solve at ``amplitude`` from rest, over the
 amplitude), so saturation and the large-strain stiffening of the flesh are not in them:
 the ceiling is an estimate, above a fit where the target needs an actuator far beyond
-its amplitude (ICT's mouthClose alone: 0.64 linear, 0.43 fitted).
+its amplitude (ICT's mouthClose alone: 0.64 linear, 0.43 fitted). Nor do the actuators
+superpose: the ceiling's own parameters, simulated, explain much less than it says
+(five fascicles per fan, 27k tets: mouthPress_L 0.33 against 0.69 linear, mouthSmile_L
+0.63 against 0.84, mouthClose 0.41 against 0.69; its 55 muscles above 0.2 for
+mouthClose move the markers by 2.8 mm RMS together against 4.0 mm for the sum of each
+alone), while the fits find other activations that explain as much (mouthPress_L
+0.70). So it ranks changes to the model; it is not a starting point for a fit.
 """
 
 from __future__ import annotations
