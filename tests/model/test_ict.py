@@ -46,7 +46,7 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.43]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.44]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
     "3 mm above its rest while the chin drops 22 mm, and the fit trades one for the other, "
     "the jaw opened 9° [0.52]",
@@ -206,11 +206,28 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         assert (nodes_mm[slide[behind], 2] < labrale[2] - 15.0).all()
         assert (normals[behind, 2] < -0.5).all()
         assert not (near & ~bone).any()  # each lip on its own jaw
+    # Beside the nose, over the canine fossa, the flesh slides on the maxilla as well
+    # (the upper vestibule reaches under it): sliding nodes lateral to each nostril's
+    # base, and none of the skull's held ones.
+    slide_on_skull = nodes_mm[slide[~on_jaw]]
+    fixed_mm = nodes_mm[model.fixed_nodes]
+
+    def beside_ala(points: np.ndarray, ala: np.ndarray) -> np.ndarray:
+        lateral = np.sign(ala[0]) * (points[:, 0] - ala[0])
+        return (
+            (lateral > 3.0)
+            & (lateral < 15.0)
+            & (np.abs(points[:, 1] - ala[1] - 3.0) < 8.0)
+        )
+
+    for landmark in (31, 35):
+        ala = neutral[LANDMARK_VERTICES[landmark]]
+        assert beside_ala(slide_on_skull, ala).sum() >= 10, landmark
+        assert not beside_ala(fixed_mm, ala).any(), landmark
     # In front of the ears, beside the mouth, the cut rim is held by the skull (the
     # parotid fascia anchors the risorius and the cheek's fascia); below the occlusal
     # level it stays free, so the maxilla's and the mandible's nodes never meet there.
     stomion = neutral[LANDMARK_VERTICES[62]]
-    fixed_mm = nodes_mm[model.fixed_nodes]
     lateral = np.abs(fixed_mm[:, 0]) > 55.0
     beside_mouth = np.abs(fixed_mm[:, 1] - (stomion[1] + 3.0)) < 5.0
     assert (lateral & beside_mouth).sum() >= 8, int((lateral & beside_mouth).sum())

@@ -669,7 +669,7 @@ class IctOptions:
     #: mandible's body and the masseter below the free band), "cheek_band" (the
     #: free band between the jaws),
     #: "cheek_upper" (the maxilla and the zygoma above the band, up to
-    #: cheek_slides_below_mm). Measured at 27k tets, explained on the shapes the
+    #: cheek_slides_below_mm and in to cheek_upper_medial_mm). Measured at 27k tets, explained on the shapes the
     #: issue names (mouthSmile_L, mouthStretch_L, mouthPucker, jawOpen) | the mean
     #: over six others (cheekPuff_L, mouthFrown_L, mouthLowerDown_L, mouthPress_L,
     #: mouthUpperUp_L, jawLeft), two-sided flat supports: held backs 0.632 0.54 0.47
@@ -693,6 +693,24 @@ class IctOptions:
     #: forward off the teeth instead of along them.
     sliding_lift_off: bool = True
     cheek_slides_below_mm: float = 40.0
+    #: The "cheek_upper" zone reaches this close to the midline (template |x|; above the
+    #: lips' backs): beside the nose the flesh over the canine fossa slides on the
+    #: maxilla too (the upper vestibule reaches up under it, and the cheek's deep fat
+    #: glides over the bone there), where it was held (30). The fits' errors of
+    #: cheekPuff_L, mouthUpperUp_L and mouthPress_L gathered there. Measured at 27k tets
+    #: with the fit's function tolerance of 1e-6 (smile, stretch, pucker | the six
+    #: others: cheekPuff_L, mouthFrown_L, mouthLowerDown_L, mouthPress_L,
+    #: mouthUpperUp_L, jawLeft; their mean): 30 0.812 0.804 0.802 | 0.736 0.858 0.821
+    #: 0.701 0.773 0.896, 0.798; 10 (the default) 0.821 0.799 0.815 | 0.849 0.862 0.810
+    #: 0.742 0.780 0.886, 0.822. On a second mesh of each (--tets 25000, the worker's
+    #: function tolerance of 1e-3): 30 0.758 0.705 0.459 | 0.743 (the pucker stopped
+    #: after 2 LM steps, see fit.py; the frown, 0.649, errs at the cut rim); 10 0.816
+    #: 0.813 0.813 | 0.816. Other bounds, at 27k and 1e-3: 17.5 (the alae) 0.810 0.783
+    #: 0.839 | 0.816; 0 (under the nose too) 0.788 0.790 0.814 | 0.816; 10 with the zone
+    #: up to template y = 55 instead of 40 0.805 0.788 0.814 | 0.806 (mouthUpperUp_L
+    #: 0.717); 10 with the chin sliding on the mandible too (the jaw_body zone to |x| =
+    #: 10) | 0.802 (mouthFrown_L 0.807).
+    cheek_upper_medial_mm: float = 10.0
     #: Each muscle of several fibres (the template's fans, ICT_MUSCLES') is driven as
     #: separate fascicles, one per fibre (:func:`fascicles`): a facial muscle is not one
     #: motor unit (branches of the facial nerve reach different parts of one muscle, and
@@ -1193,10 +1211,11 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
     # The lips rest on the dental arches: their backs over the incisors and canines are
     # held (the upper lip by the maxilla, the lower by the mandible), all but a band
     # along the slit, where the lips part and roll, and the corners (modioli).
+    behind_lips = (x_c / 34.0) ** 2 + ((y_c + 1.0) / 20.0) ** 2 < 1.0
     backed = (
         (np.abs(x_c) < options.lip_backing_half_width_mm)
         & (np.abs(y_c) > options.lip_backing_from_slit_mm)
-        & ((x_c / 34.0) ** 2 + ((y_c + 1.0) / 20.0) ** 2 < 1.0)
+        & behind_lips
     )
     inner_regions[backed & (y_c > 0.0)] = REGIONS.index("bone_fixed")
     inner_regions[backed & (y_c < 0.0)] = REGIONS.index("bone_jaw")
@@ -1206,7 +1225,8 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         "lip_backs": backed,
         "cheek_band": sliding,
         "jaw_body": (np.abs(x_c) > 30.0) & (y_c <= options.jaw_free_below_mm),
-        "cheek_upper": (np.abs(x_c) > 30.0)
+        "cheek_upper": (np.abs(x_c) > options.cheek_upper_medial_mm)
+        & ~behind_lips
         & (y_c >= options.cheek_free_above_mm)
         & (y_c < options.cheek_slides_below_mm),
     }
