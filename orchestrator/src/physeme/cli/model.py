@@ -294,7 +294,7 @@ def fit_shape_command(
     per-marker error.
     """
     from physeme.jobs.tasks import inverse_settings
-    from physeme.model.fit import fit_shape, largest_changes
+    from physeme.model.fit import DEFAULT_SETTINGS, fit_shape, largest_changes
 
     picture = png if png is not None else Path(f"{target.stem}-fit.png")
     result = fit_shape(
@@ -315,7 +315,12 @@ def fit_shape_command(
     table.add_row("jaw opening (°)", f"{result.jaw_opening_deg:.2f}")
     left, right = result.jaw_slide_mm
     table.add_row("condyle slides (mm)", f"{left:.2f}, {right:.2f}")
-    table.add_row("status", f"{result.status} ({result.lm_iterations} LM iterations)")
+    # At the cap the fit is usable (still improving, slowly), not a failed solve.
+    cap = result.lm_iterations >= DEFAULT_SETTINGS["max_lm_iterations"]
+    table.add_row(
+        "status",
+        f"{result.status} ({result.lm_iterations} LM iterations{', the cap' if cap else ''})",
+    )
     console.print(table)
     active = largest_changes(result.activations)
     console.print(

@@ -64,7 +64,9 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     # region shortened after a rejected one may lower it by under the worker's 1e-3,
     # which stopped a pucker after 2 LM steps at explained 0.46 (restarted: 0.76; with
     # 1e-6: 0.77, and the table's pucker 0.80 instead of 0.78). The stop is then the
-    # stationarity test on the free coordinates, or the cap.
+    # stationarity test on the free coordinates, or the cap: most shapes now reach the
+    # cap (not_converged), explaining within 0.003 of where 1e-3 stopped them after
+    # ~20 steps (mouthPress_L 0.022 more), at up to 1.5x the time.
     "function_tolerance": 1e-6,
     "max_marker_rms_mm": 1e4,
     # One shape far from the rest state: the Jacobian changes along the way.
