@@ -259,13 +259,19 @@ def build_surface(spacing_mm: float) -> Surface:
     return Surface(vertices, np.vstack(faces), np.concatenate(regions))
 
 
+def behind_lips(x: FloatArray, y: FloatArray) -> npt.NDArray[np.bool_]:
+    """Where (template x, y) the inner surface lies behind the lips: an ellipse about
+    the mouth, to the corners and 20 mm above and below the slit."""
+    result: npt.NDArray[np.bool_] = (x / 34.0) ** 2 + ((y + 1.0) / 20.0) ** 2 < 1.0
+    return result
+
+
 def _inner_regions(centroid_xy: FloatArray) -> npt.NDArray[np.int64]:
     x, y = centroid_xy[:, 0], centroid_xy[:, 1]
-    behind_lips = (x / 34.0) ** 2 + ((y + 1.0) / 20.0) ** 2 < 1.0
     # The cheeks between the jaws are free flesh all the way to the face's cut
     # rim, so the fixed maxilla and the moving mandible never share an edge.
     between_jaws = (np.abs(x) > 30.0) & (y > CHEEK_BAND[0]) & (y < CHEEK_BAND[1])
-    cavity = behind_lips | between_jaws
+    cavity = behind_lips(x, y) | between_jaws
     upper = y > OCCLUSAL_Y
     region = np.where(upper, REGIONS.index("bone_fixed"), REGIONS.index("bone_jaw"))
     return np.where(cavity, REGIONS.index("cavity"), region).astype(np.int64)

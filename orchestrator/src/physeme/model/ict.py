@@ -78,6 +78,7 @@ from physeme.model.generate import (
     SIDES,
     _fan,
     _inner_regions,
+    behind_lips,
     muscles,
     template_fan_fibres,
     tissue_depth,
@@ -669,8 +670,8 @@ class IctOptions:
     #: mandible's body and the masseter below the free band), "cheek_band" (the
     #: free band between the jaws),
     #: "cheek_upper" (the maxilla and the zygoma above the band, up to
-    #: cheek_slides_below_mm and in to cheek_upper_medial_mm). Measured at 27k tets, explained on the shapes the
-    #: issue names (mouthSmile_L, mouthStretch_L, mouthPucker, jawOpen) | the mean
+    #: cheek_slides_below_mm and in to cheek_upper_medial_mm). Measured at 27k tets,
+    #: explained on the shapes the issue names (mouthSmile_L, mouthStretch_L, mouthPucker, jawOpen) | the mean
     #: over six others (cheekPuff_L, mouthFrown_L, mouthLowerDown_L, mouthPress_L,
     #: mouthUpperUp_L, jawLeft), two-sided flat supports: held backs 0.632 0.54 0.47
     #: 0.858 | 0.525; "lip_backs" 0.654 0.550 0.472 0.854 | 0.528; + "jaw_body" 0.651
@@ -1211,11 +1212,11 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
     # The lips rest on the dental arches: their backs over the incisors and canines are
     # held (the upper lip by the maxilla, the lower by the mandible), all but a band
     # along the slit, where the lips part and roll, and the corners (modioli).
-    behind_lips = (x_c / 34.0) ** 2 + ((y_c + 1.0) / 20.0) ** 2 < 1.0
+    lips_backs = behind_lips(x_c, y_c)
     backed = (
         (np.abs(x_c) < options.lip_backing_half_width_mm)
         & (np.abs(y_c) > options.lip_backing_from_slit_mm)
-        & behind_lips
+        & lips_backs
     )
     inner_regions[backed & (y_c > 0.0)] = REGIONS.index("bone_fixed")
     inner_regions[backed & (y_c < 0.0)] = REGIONS.index("bone_jaw")
@@ -1226,7 +1227,7 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         "cheek_band": sliding,
         "jaw_body": (np.abs(x_c) > 30.0) & (y_c <= options.jaw_free_below_mm),
         "cheek_upper": (np.abs(x_c) > options.cheek_upper_medial_mm)
-        & ~behind_lips
+        & ~lips_backs
         & (y_c >= options.cheek_free_above_mm)
         & (y_c < options.cheek_slides_below_mm),
     }
