@@ -376,6 +376,12 @@ def test_fit_shape_explains_the_expression(
     assert fit["explained"] == pytest.approx(
         1 - fit["rms_mm"] / fit["displacement_rms_mm"]
     )
+    # The reported fit is the equilibrium the inverse found (its markers' RMS, to the
+    # forward solve's tighter tolerance), whatever a solve from rest would reach.
+    assert abs(fit["rms_mm"] - fit["inverse_rms_mm"]) < 0.02 + 0.05 * fit["rms_mm"], fit
+    assert fit["from_rest"]["explained"] == pytest.approx(
+        1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
+    )
     assert fit["explained"] >= 0.7, fit
     assert len(fit["activations"]) == 185 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000

@@ -825,6 +825,7 @@ FrameResult ShardSolver::SolveFrameOnce(const MarkerFrame& observed, JacobianPol
   }
   result.marker_rms_mm = std::sqrt(sum / visible.size());
   result.marker_max_mm = worst;
+  result.x = x;
   const std::string how = stationary
                               ? "the Gauss-Newton decrease on the free coordinates is below " +
                                     std::to_string(options_.model_decrease_tolerance) +

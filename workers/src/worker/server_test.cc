@@ -2,8 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <tuple>
 
 #include "../model/test_spec.h"
 #include "physeme/model/builder.h"
@@ -368,6 +372,73 @@ TEST_F(LoadModelTest, ForwardThenInvertShardStreamFramesAndAFinalReply) {
   EXPECT_EQ(replies[6].error().code(), v1::Error::INVALID_ARGUMENT);
   EXPECT_NE(replies[6].error().message().find("LM tolerances"), std::string::npos)
       << replies[6].error().message();
+}
+
+// With include_states every solved frame carries its equilibrium, a frame that
+// stopped at the LM cap too (not_converged: ShardDone.final_state stays the
+// last converged state, here the rest state); without it no frame does.
+TEST_F(LoadModelTest, InvertShardSendsEachFramesStateWhenAsked) {
+  // The test face with four more skin markers: enough to fit.
+  nlohmann::json anatomy = model::testing::TestAnatomyJson();
+  for (const auto& [name, x, z] : {std::tuple{"m_a", 20, 38}, std::tuple{"m_b", 60, 38},
+                                   std::tuple{"m_c", 50, 22}, std::tuple{"m_d", 25, 52}})
+    anatomy["markers"].push_back({{"name", name}, {"position", {x, -0.5, z}}});
+  const std::filesystem::path dir = *dir_ / "more-markers";
+  model::testing::WriteTestSpec(dir / "spec", anatomy, model::testing::TestSurfaceObj());
+  model::BuildOptions build;
+  build.target_tets = 1500;
+  model::BuildModelDirectory((dir / "spec").string(), (dir / "bundle").string(), build);
+  const model::LoadedBundle loaded = model::ReadBundle((dir / "bundle").string());
+  const int muscles = loaded.bundle.muscles_size();
+  const int markers = loaded.bundle.markers_size();
+  const size_t position_bytes = static_cast<size_t>(loaded.bundle.nodes_size()) * sizeof(double);
+
+  v1::Envelope forward = Request(2);
+  v1::ForwardInput* input = forward.mutable_forward()->add_frames();
+  for (int i = 0; i < muscles; ++i) input->add_activations(i == 0 ? 0.3 : 0.0);
+  for (int k = 0; k < 3; ++k) input->add_jaw(0.0);
+  Server server(ServerOptions{});
+  io::StringSource input1(Frame(LoadPath(1, (dir / "bundle").string())) + Frame(forward));
+  io::StringSink output1;
+  ASSERT_EQ(server.Serve(&input1, &output1), kExitOk);
+  const auto forwarded = ReadAll(output1.bytes());
+  ASSERT_TRUE(forwarded[1].has_forward_frame());
+
+  v1::Envelope invert = Request(3);
+  v1::InvertShard* shard = invert.mutable_invert_shard();
+  shard->set_frame_count(1);
+  shard->set_marker_count(static_cast<uint32_t>(markers));
+  shard->set_markers(forwarded[1].forward_frame().marker_positions());
+  shard->mutable_settings()->set_max_lm_iterations(1);  // Stops at the cap.
+  shard->mutable_settings()->set_jacobian_policy(v1::InverseSettings::EXACT);
+  v1::Envelope without = invert;
+  without.set_request_id(4);
+  shard->set_include_states(true);
+  io::StringSource input2(Frame(LoadPath(1, (dir / "bundle").string())) + Frame(invert) +
+                          Frame(without));
+  io::StringSink output2;
+  ASSERT_EQ(server.Serve(&input2, &output2), kExitOk);
+  const auto replies = ReadAll(output2.bytes());
+  ASSERT_EQ(replies.size(), 5u);  // ModelLoaded, (InverseFrame, ShardDone) × 2
+  const v1::InverseFrame& frame = replies[1].inverse_frame();
+  ASSERT_EQ(frame.status(), "not_converged") << frame.message();
+  ASSERT_TRUE(frame.has_state());
+  ASSERT_EQ(frame.state().positions().size(), position_bytes);
+  ASSERT_EQ(frame.state().activations_size(), muscles);
+  for (int i = 0; i < muscles; ++i)
+    EXPECT_EQ(frame.state().activations(i), frame.activations(i));
+  EXPECT_GT(frame.activations(0), 0.01);  // One LM step moved it off the rest state.
+  // The frame's state is its solution, not the rest state ShardDone still holds.
+  std::vector<double> x(position_bytes / sizeof(double));
+  std::memcpy(x.data(), frame.state().positions().data(), position_bytes);
+  double moved = 0.0;
+  for (size_t k = 0; k < x.size(); ++k)
+    moved = std::max(moved, std::abs(x[k] - loaded.bundle.nodes(static_cast<int>(k))));
+  EXPECT_GT(moved, 1e-5);
+  ASSERT_TRUE(replies[2].has_shard_done());
+  EXPECT_EQ(replies[2].shard_done().final_state().activations(0), 0.0);
+  ASSERT_TRUE(replies[3].has_inverse_frame());
+  EXPECT_FALSE(replies[3].inverse_frame().has_state());
 }
 
 }  // namespace

@@ -753,6 +753,8 @@ void RunInvertShard(const inverse::FaceModel& model, const v1::ModelBundle& bund
     out->set_seconds(r.seconds);
     out->set_sensitivities_approximate(r.sensitivities_approximate);
     out->set_burn_in(frame < shard.commit_start());
+    if (shard.include_states() && r.x.rows() > 0)
+      FillState(r.activations, r.jaw, r.x, out->mutable_state());
     if (r.status != inverse::FrameStatus::kConverged) ++failed;
     ++solved;
     emit(std::move(reply));

@@ -291,7 +291,9 @@ def fit_shape_command(
     target), displacement_rms_mm (target vs neutral), explained = 1 − rms/displacement
     and the activations (changes from the neutral: a muscle with a resting tone may relax
     below it, a negative activation), and writes a PNG of the target, the fit and the
-    per-marker error.
+    per-marker error. The fit is the equilibrium the inverse found; "from rest" is the
+    one a forward solve from the neutral face reaches at the same activations (the
+    flesh can have more than one).
     """
     from physeme.jobs.tasks import inverse_settings
     from physeme.model.fit import DEFAULT_SETTINGS, fit_shape, largest_changes
@@ -312,6 +314,11 @@ def fit_shape_command(
     table = Table("quantity", "value")
     for key in ("rms_mm", "max_error_mm", "displacement_rms_mm", "explained"):
         table.add_row(key, f"{summary[key]:.3f}")
+    # The flesh may settle elsewhere from rest at the same activations (fit.py).
+    table.add_row(
+        "from rest: rms_mm, explained",
+        f"{result.from_rest_rms_mm:.3f}, {result.from_rest_explained:.3f}",
+    )
     table.add_row("jaw opening (°)", f"{result.jaw_opening_deg:.2f}")
     left, right = result.jaw_slide_mm
     table.add_row("condyle slides (mm)", f"{left:.2f}, {right:.2f}")

@@ -78,6 +78,9 @@ class ShardEnd:
         frames_committed: Rows committed (set by :func:`drive_shard`).
         worker_seconds: Sum of the worker's per-frame solve times, seconds.
         wall_seconds: From the request to this event, seconds.
+        last_frame_state: With ``ShardTask.include_states``, the state the worker
+            sent with the last frame (its equilibrium at the solution, positions
+            included, a not_converged frame's too), else None.
     """
 
     kind: EndKind
@@ -86,6 +89,7 @@ class ShardEnd:
     frames_committed: int = 0
     worker_seconds: float = 0.0
     wall_seconds: float = 0.0
+    last_frame_state: pb.SimulationState | None = None
 
 
 ShardEvent = FrameRow | ShardEnd
@@ -171,6 +175,8 @@ def iter_shard(
     solved = 0
     worker_seconds = 0.0
 
+    last_state: pb.SimulationState | None = None
+
     def end(kind: EndKind, message: str = "") -> ShardEnd:
         return ShardEnd(
             kind=kind,
@@ -178,6 +184,7 @@ def iter_shard(
             frames_solved=solved,
             worker_seconds=worker_seconds,
             wall_seconds=time.perf_counter() - started,
+            last_frame_state=last_state,
         )
 
     if should_stop():
@@ -214,6 +221,7 @@ def iter_shard(
                 frame = envelope.inverse_frame
                 solved += 1
                 worker_seconds += frame.seconds
+                last_state = frame.state if frame.HasField("state") else None
                 if frame.burn_in or frame.frame < task.commit_start:
                     continue
                 if frame.frame != expected:

@@ -85,6 +85,8 @@ class ShardTask:
         warm_start: The committed frame to resume from, or None (cold start).
         reply_timeout_s: Longest wait for one frame's reply before the worker is
             declared hung (killed, and the attempt retried).
+        include_states: Ask the worker for each frame's state (its equilibrium at
+            the solution, InverseFrame.state; :class:`ShardEnd` keeps the last one).
     """
 
     job_id: int
@@ -100,6 +102,7 @@ class ShardTask:
     settings: dict[str, Any] = field(default_factory=dict)
     warm_start: WarmStart | None = None
     reply_timeout_s: float = 600.0
+    include_states: bool = False
 
     @property
     def frame_count(self) -> int:
@@ -128,6 +131,7 @@ class ShardTask:
             markers=markers.tobytes(),
             settings=settings,
             commit_start=self.commit_start,
+            include_states=self.include_states,
         )
         if self.warm_start is not None:
             request.warm_start.CopyFrom(

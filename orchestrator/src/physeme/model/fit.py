@@ -8,12 +8,22 @@ so the model has no rigid markers and the worker takes the targets as they are. 
 ``InvertShard`` solves muscle activations and the jaw (opening and condyle slides)
 from the rest state (or through a continuation, ``stages``: fractions of the way to
 the target, each frame warm-started from the one before; only the last is the fit);
-a ``Forward`` at the solution gives the fitted markers and skin. Reported:
+a ``Forward`` at the solution, started from the inverse's final state, gives the
+fitted markers and skin: the equilibrium the inverse found, to the forward solve's
+tighter tolerance. (The flesh can have more than one equilibrium at the same
+activations: the inverse's state follows from the rest state through its
+Levenberg–Marquardt iterates, each warm-started from the one before, a quasistatic
+path; a forward solve from rest may settle elsewhere. On ICT's mouthSmile_L at 27k
+tets the free cheek between the jaws, left of the mouth, sat up to 7.5 mm apart
+between the two, the skin markers up to 1.5 mm, explained 0.842 against 0.819.)
+Reported:
 
 * ``rms_mm``: RMS over the markers of |fit − target| (3-D distance);
 * ``displacement_rms_mm``: RMS of |target − neutral| (how far the shape moves them);
 * ``explained``: 1 − rms_mm / displacement_rms_mm (1 = perfect, 0 = no better than
   staying neutral);
+* ``from_rest``: the same two at the equilibrium a forward solve from the rest state
+  reaches at the fitted activations and jaw;
 * the activations, the jaw, the solver's status and iterations;
 
 and a PNG: the target, the fit, and the per-marker error.
@@ -90,6 +100,9 @@ class ShapeFit:
     status: str
     lm_iterations: int
     inverse_rms_mm: float | None
+    #: The markers' RMS error (mm) at the equilibrium a forward solve reaches from the
+    #: rest state at the same activations and jaw (``rms_mm`` is the inverse's own).
+    from_rest_rms_mm: float
     seconds: float
     target_markers_mm: FloatArray
     fit_markers_mm: FloatArray
@@ -100,6 +113,13 @@ class ShapeFit:
     png: Path | None = None
     #: Shapes whose displacements were added to the target (combined_target_mm).
     added: tuple[Path, ...] = ()
+
+    @property
+    def from_rest_explained(self) -> float:
+        """``explained`` at the equilibrium reached from the rest state."""
+        if self.displacement_rms_mm <= 0:
+            return float("nan")
+        return 1.0 - self.from_rest_rms_mm / self.displacement_rms_mm
 
     def summary(self) -> dict[str, Any]:
         """The numbers, JSON-ready."""
@@ -114,6 +134,10 @@ class ShapeFit:
             "status": self.status,
             "lm_iterations": self.lm_iterations,
             "inverse_rms_mm": self.inverse_rms_mm,
+            "from_rest": {
+                "rms_mm": self.from_rest_rms_mm,
+                "explained": self.from_rest_explained,
+            },
             "jaw": {
                 "opening_deg": self.jaw_opening_deg,
                 "slide_left_mm": self.jaw_slide_mm[0],
@@ -192,9 +216,10 @@ def _solve(
     neutral_mm: FloatArray | None = None,
     stages: tuple[float, ...] = (1.0,),
     reply_timeout_s: float = 600.0,
-) -> FrameRow:
+) -> tuple[FrameRow, pb.SimulationState | None]:
     """The inverse solve of ``markers_mm`` through the ``stages`` (fractions of the
-    way from ``neutral_mm``); the row of the last frame. ``reply_timeout_s``: the
+    way from ``neutral_mm``): the row of the last frame and the worker's state there
+    (the equilibrium it found, None if the worker sent none). ``reply_timeout_s``: the
     longest wait for one stage's solve."""
     _check_stages(stages)
     base = markers_mm if neutral_mm is None else neutral_mm
@@ -212,6 +237,7 @@ def _solve(
         markers_m=frames * 1e-3,
         settings=settings,
         reply_timeout_s=reply_timeout_s,
+        include_states=True,
     )
     rows: list[FrameRow] = []
     end: ShardEnd | None = None
@@ -224,7 +250,7 @@ def _solve(
         raise PhysemeError(
             f"the inverse solve failed: {end.message if end is not None else 'no result'}"
         )
-    return rows[-1]
+    return rows[-1], end.last_frame_state
 
 
 #: Frames of the forward ramp from the rest state to the fit when the fit has contact
@@ -243,21 +269,45 @@ FORWARD_MAX_NEWTON_ITERATIONS = 500
 
 def _forward(
     worker: ModelWorker,
-    model: ModelBundle,
     activations: FloatArray,
     jaw: FloatArray,
     timeout_s: float = 600.0,
     contact: dict[str, Any] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """(markers M × 3, nodes N × 3) in mm at the equilibrium of (activations, jaw),
-    with ``contact`` (``ContactSettings`` fields) in it when given: the same equilibrium
-    the inverse solved, so the reported fit is the one it found."""
+    """(markers M × 3, nodes N × 3) in mm at the equilibrium of (activations, jaw)
+    reached from the rest state, with ``contact`` (``ContactSettings`` fields) in it
+    when given."""
     if not contact:
         try:
             return _forward_ramp(worker, activations, jaw, 1, timeout_s, None)
         except _ForwardFailedError:
             pass  # From rest in one load step: retry along the ramp below.
     return _forward_ramp(worker, activations, jaw, CONTACT_RAMP_FRAMES, timeout_s, contact)
+
+
+def _forward_from(
+    worker: ModelWorker,
+    state: pb.SimulationState,
+    activations: FloatArray,
+    jaw: FloatArray,
+    timeout_s: float,
+    contact: dict[str, Any] | None,
+) -> tuple[FloatArray, FloatArray]:
+    """(markers, nodes) in mm of the equilibrium of (activations, jaw) that Newton
+    reaches from ``state``, to the forward solve's tolerance: from the inverse's final
+    state, the equilibrium the inverse found."""
+    request = build_forward_request(activations[None], jaw[None], include_nodes=True)
+    request.newton.max_iterations = FORWARD_MAX_NEWTON_ITERATIONS
+    request.warm_start.CopyFrom(state)
+    if contact:
+        request.contact.CopyFrom(pb.ContactSettings(**contact))
+    result = run_forward(worker.process, request, timeout_per_frame_s=timeout_s)
+    if result.failed_frames or result.nodes_m is None or not len(result.markers_m):
+        raise PhysemeError(
+            "no equilibrium near the inverse's final state at its activations "
+            f"(Newton: {', '.join(result.status) or 'no frame'})"
+        )
+    return result.markers_m[-1] * 1e3, result.nodes_m[-1] * 1e3
 
 
 class _ForwardFailedError(PhysemeError):
@@ -323,17 +373,23 @@ def fit_shape(
     worker = ModelWorker(worker_settings)
     try:
         worker.ensure_model(str(model.path))
-        row = _solve(worker, model, target_mm, options, neutral_mm, stages, reply_timeout_s)
+        row, state = _solve(worker, model, target_mm, options, neutral_mm, stages, reply_timeout_s)
         activations = np.asarray(row.activations, dtype=np.float64)
         jaw = np.asarray(row.jaw, dtype=np.float64)
-        fit_mm, nodes_mm = _forward(
-            worker, model, activations, jaw, reply_timeout_s, contact=options.get("contact")
-        )
+        contact = options.get("contact")
+        rest_mm, rest_nodes_mm = _forward(worker, activations, jaw, reply_timeout_s, contact)
+        if state is not None and state.positions:
+            fit_mm, nodes_mm = _forward_from(
+                worker, state, activations, jaw, reply_timeout_s, contact
+            )
+        else:
+            fit_mm, nodes_mm = rest_mm, rest_nodes_mm
     finally:
         worker.close()
     error = np.linalg.norm(fit_mm - target_mm, axis=1)
     displacement = np.linalg.norm(target_mm - neutral_mm, axis=1)
     rms = float(np.sqrt(np.mean(error**2)))
+    from_rest_rms = float(np.sqrt(np.mean(np.sum((rest_mm - target_mm) ** 2, axis=1))))
     displacement_rms = float(np.sqrt(np.mean(displacement**2)))
     explained = 1.0 - rms / displacement_rms if displacement_rms > 0 else float("nan")
     result = ShapeFit(
@@ -351,6 +407,7 @@ def fit_shape(
         status=str(row.status),
         lm_iterations=row.lm_iterations,
         inverse_rms_mm=row.marker_rms_mm,
+        from_rest_rms_mm=from_rest_rms,
         seconds=time.perf_counter() - started,
         target_markers_mm=target_mm,
         fit_markers_mm=fit_mm,

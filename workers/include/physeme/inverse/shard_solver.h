@@ -251,6 +251,10 @@ struct FrameResult {
   double seconds = 0.0;                // Wall time of the frame.
   double equilibrium_seconds = 0.0;    // Of which Newton solves.
   double sensitivity_seconds = 0.0;    // Of which dx/dq (factorization + blocked solve).
+  // The equilibrium at (activations, jaw) for a converged or not_converged
+  // frame, #nodes × 3 (empty otherwise). A not_converged frame's does not
+  // warm-start the next frame, but it is the state the fit reports.
+  mesh::NodeMatrix x;
 };
 
 // What a shard carries from frame to frame: the last good frame's solution.
