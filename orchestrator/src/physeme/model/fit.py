@@ -69,6 +69,9 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "temporal_jaw_weight": 1e-9,
     "small_activation_weight": 1e-3,
     "jaw_prior_weight": 1e-6,
+    # Fits that stop at this cap are at their optimum: with 100, mouthStretch_L
+    # converged after 97 steps at the same explained (0.803) and mouthPucker after 54
+    # (0.828, the same), at 2.3x and 1.1x the time (27k tets).
     "max_lm_iterations": 40,
     # From the rest state the cost falls by orders of magnitude; a step the trust
     # region shortened after a rejected one may lower it by under the worker's 1e-3,
