@@ -605,6 +605,39 @@ TEST_F(InverseTest, CoordinatesHeldOnTheirBoundsDoNotSlowLm) {
   EXPECT_LT(with, without);
 }
 
+// Trial equilibria started at the last accepted iterate instead of at the
+// first-order prediction (InverseSettings.start_trials_at_last_iterate) reach
+// the solutions, cold from rest and warm from frame to frame (noise-free
+// markers: within 0.1 mm, where the predicted ones stop within 0.03 mm).
+TEST_F(InverseTest, TrialsStartedAtTheLastIterateReachTheSameFit) {
+  const Truth truth = MakeTruth(3);
+  const std::vector<MarkerFrame> frames = Simulate(coarse_, truth);
+  auto run = [&](bool predict) {
+    InverseOptions options;
+    options.max_lm_iterations = 60;
+    options.jacobian_policy = JacobianPolicy::kExact;
+    options.predict_equilibrium = predict;
+    ShardSolver solver(coarse_, options);
+    std::vector<FrameResult> out;
+    solver.Run(frames, std::nullopt, [&](const FrameResult& r) {
+      out.push_back(r);
+      return true;
+    });
+    return out;
+  };
+  const std::vector<FrameResult> unpredicted = run(false), predicted = run(true);
+  ASSERT_EQ(unpredicted.size(), 3u);
+  ASSERT_EQ(predicted.size(), 3u);
+  for (size_t f = 0; f < unpredicted.size(); ++f) {
+    const FrameResult& r = unpredicted[f];
+    std::printf("  frame %zu: marker RMS %.4f mm unpredicted, %.4f predicted\n", f,
+                r.marker_rms_mm, predicted[f].marker_rms_mm);
+    EXPECT_EQ(r.status, FrameStatus::kConverged) << f << ": " << r.message;
+    EXPECT_LT(r.marker_rms_mm, 0.1) << f;
+    EXPECT_LT((r.activations - truth.a[f]).cwiseAbs().maxCoeff(), 0.02) << f;
+  }
+}
+
 // Muscles 0 and 1 with a resting tone of 0.2: frames where muscle 0 relaxes
 // below its tone (a < 0) are recovered exactly; a target that asks for more
 // relaxation than the tone, or more contraction than 1 − tone, holds the

@@ -689,6 +689,7 @@ void RunInvertShard(const inverse::FaceModel& model, const v1::ModelBundle& bund
   if (s.max_marker_rms_mm() > 0) options.max_marker_rms_mm = s.max_marker_rms_mm();
   // 0 = default; a negative or NaN one is refused by IsValid below.
   if (s.function_tolerance() != 0) options.function_tolerance = s.function_tolerance();
+  if (s.start_trials_at_last_iterate()) options.predict_equilibrium = false;
   options.marker_weights.assign(s.marker_weights().begin(), s.marker_weights().end());
   options.fit_rigid_markers = s.fit_rigid_markers();
   switch (s.jacobian_policy()) {

@@ -14,8 +14,10 @@ tighter tolerance. (The flesh can have more than one equilibrium at the same
 activations: the inverse's state follows from the rest state through its
 Levenberg–Marquardt iterates, each warm-started from the one before, a quasistatic
 path; a forward solve from rest may settle elsewhere. On ICT's mouthSmile_L at 27k
-tets the free cheek between the jaws, left of the mouth, sat up to 7.5 mm apart
-between the two, the skin markers up to 1.5 mm, explained 0.842 against 0.819.)
+tets, with trial equilibria started at their first-order predictions, the free cheek
+between the jaws, left of the mouth, sat up to 7.5 mm apart between the two, the skin
+markers up to 1.5 mm, explained 0.842 against 0.819; started at the last iterate
+(:data:`DEFAULT_SETTINGS`) they agree, 0.838 and 0.836.)
 Reported:
 
 * ``rms_mm``: RMS over the markers of |fit − target| (3-D distance);
@@ -81,6 +83,17 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     # cap (not_converged), explaining within 0.003 of where 1e-3 stopped them after
     # ~20 steps (mouthPress_L 0.022 more), at up to 1.5x the time.
     "function_tolerance": 1e-6,
+    # Trial equilibria start at the last accepted iterate, not at the first-order
+    # prediction: far from rest the prediction can land Newton on another equilibrium
+    # (the flesh has several, fit.py's opening), the cost jumps and LM stalls. With the
+    # mentalis at 2x its stress, mouthStretch_L stopped after 10 steps at 0.531 mm
+    # (trust region collapsed, "parameter tolerance"); unpredicted it converged after
+    # 26 at 0.428. On the default model (27k tets) the fits converge in 16-26 steps
+    # instead of stopping at the cap, explaining as much or more (mouthPress_L 0.748
+    # against 0.746, mouthLowerDown_L 0.812 against 0.808, mouthUpperUp_L 0.782
+    # against 0.777, mouthSmile_L 0.838, the same) and the smile's equilibrium from
+    # rest agrees with the inverse's (0.836 against 0.806).
+    "start_trials_at_last_iterate": True,
     "max_marker_rms_mm": 1e4,
     # One shape far from the rest state: the Jacobian changes along the way.
     "jacobian_policy": "EXACT",
