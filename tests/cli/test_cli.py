@@ -47,10 +47,14 @@ def test_worker_ping_json_is_machine_readable() -> None:
 
 
 def test_user_error_is_one_line_and_nonzero_exit(tmp_path: Path) -> None:
-    result = run("worker", "ping", "--binary", str(tmp_path / "missing"), check=False)
+    # A path long enough that a terminal-width wrap would break the line.
+    missing = tmp_path / ("a-long-directory-name-" * 6) / "missing"
+    result = run("worker", "ping", "--binary", str(missing), check=False)
     assert result.returncode == 1
     assert "physeme-worker not found" in result.stderr
     assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert str(missing) in result.stderr
 
 
 def test_bad_option_is_a_usage_error() -> None:

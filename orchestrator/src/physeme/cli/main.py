@@ -94,7 +94,7 @@ def main() -> None:
     try:
         app()
     except PhysemeError as err:
-        err_console.print(f"[bold red]error:[/] {err}", highlight=False)
+        err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
         sys.exit(err.exit_code)
 
 
