@@ -158,15 +158,18 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     np.testing.assert_array_equal(model.rest_tones[fibre:], 0.0)
     np.testing.assert_allclose(model.activation_lower, -model.rest_tones)
     np.testing.assert_allclose(model.activation_upper, 1.0 - model.rest_tones)
-    # The muscles are stronger than the template's (muscle_stress_scale), not stiffer
-    # in stretch: their passive fibre curve stays the template muscle's.
-    assert not options.muscle_stress_by_prefix and options.muscle_stress_scale > 1
+    # The muscles are stronger than the template's (muscle_stress_scale, the mentalis
+    # twice that), not stiffer in stretch: their passive fibre curve stays the
+    # template muscle's.
+    assert options.muscle_stress_scale > 1
+    assert options.muscle_stress_by_prefix == {"mentalis": 2.0}
     for muscle in model.proto.muscles[:fibre]:
+        extra = 2.0 if muscle.name.startswith("mentalis") else 1.0
         assert muscle.passive_stress_pa == pytest.approx(
             PASSIVE_STRESS_FRACTION
             * options.passive_stress_scale
             * muscle.sigma_max_pa
-            / options.muscle_stress_scale
+            / (options.muscle_stress_scale * extra)
         )
     assert all(m.passive_stress_pa == 0 for m in model.proto.muscles[fibre:])
     # Each pressure pushes on its own half of the mouth's free inner surface.

@@ -779,8 +779,15 @@ class IctOptions:
         default_factory=lambda: {"orbicularis_oris": 0.3, "incisivus": 0.3}
     )
     #: Further factors on muscle_stress_scale for muscles whose name starts with a key
-    #: (the first matching key counts).
-    muscle_stress_by_prefix: dict[str, float] = field(default_factory=dict)
+    #: (the first matching key counts). The mentalis at 2x: ICT's mouthPress_L and
+    #: mouthLowerDown_L move the chin's skin 3.5-4 mm up and down on the mandible, and at
+    #: 1x its fascicles sit on their top (0.8) in the press and the smile while the chin
+    #: lags (its template tube, 3 mm radius over a 4 mm fan, is thinner than the chin's
+    #: cone of fibres). Measured at 27k tets with the fit's unpredicted trials, 1x | 2x:
+    #: press 0.748 | 0.762, lowerDown 0.812 | 0.825, smile 0.838 | 0.853, upperUp 0.782 |
+    #: 0.783, stretch 0.803 | 0.805, pucker 0.825 | 0.826, cheekPuff 0.848 | 0.850,
+    #: frown 0.865 | 0.867, jawLeft 0.897 | 0.886; the six not tuned on 0.825 | 0.829.
+    muscle_stress_by_prefix: dict[str, float] = field(default_factory=lambda: {"mentalis": 2.0})
     #: The ICT muscles (:data:`ICT_MUSCLES`) added to the template's 39.
     extra_muscles: tuple[str, ...] = tuple(ICT_MUSCLES)
     #: Peak intraoral pressure, Pa, of the pressure actuators on the left and the
