@@ -207,6 +207,16 @@ std::vector<MarkerFrame> Simulate(const FaceModel& model, const Truth& truth) {
   return frames;
 }
 
+// Runs `frames` from the rest state; every frame's result, in order.
+std::vector<FrameResult> SolveAll(ShardSolver* solver, const std::vector<MarkerFrame>& frames) {
+  std::vector<FrameResult> out;
+  solver->Run(frames, std::nullopt, [&](const FrameResult& r) {
+    out.push_back(r);
+    return true;
+  });
+  return out;
+}
+
 std::vector<MarkerFrame> AddNoise(std::vector<MarkerFrame> frames, double sigma_m, double missing,
                                   unsigned seed) {
   std::mt19937 rng(seed);
@@ -579,11 +589,7 @@ TEST_F(InverseTest, CoordinatesHeldOnTheirBoundsDoNotSlowLm) {
     options.bound_active_set = active_set;
     options.max_lm_iterations = 50;
     ShardSolver solver(coarse_, options);
-    std::vector<FrameResult> out;
-    solver.Run(targets, std::nullopt, [&](const FrameResult& r) {
-      out.push_back(r);
-      return true;
-    });
+    const std::vector<FrameResult> out = SolveAll(&solver, targets);
     double steps = 0;
     for (const FrameResult& r : out) steps += r.lm_iterations;
     *mean_steps = steps / out.size();
@@ -618,12 +624,7 @@ TEST_F(InverseTest, TrialsStartedAtTheLastIterateReachTheSameFit) {
     options.jacobian_policy = JacobianPolicy::kExact;
     options.predict_equilibrium = predict;
     ShardSolver solver(coarse_, options);
-    std::vector<FrameResult> out;
-    solver.Run(frames, std::nullopt, [&](const FrameResult& r) {
-      out.push_back(r);
-      return true;
-    });
-    return out;
+    return SolveAll(&solver, frames);
   };
   const std::vector<FrameResult> unpredicted = run(false), predicted = run(true);
   ASSERT_EQ(unpredicted.size(), 3u);
@@ -660,12 +661,7 @@ TEST_F(InverseTest, RestingToneLetsAMuscleRelaxWithinItsRange) {
   options.small_activation_weight = 0.0;
   auto run = [&](const FaceModel& model, const std::vector<MarkerFrame>& t) {
     ShardSolver solver(model, options);
-    std::vector<FrameResult> out;
-    solver.Run(t, std::nullopt, [&](const FrameResult& r) {
-      out.push_back(r);
-      return true;
-    });
-    return out;
+    return SolveAll(&solver, t);
   };
   const std::vector<FrameResult> fit = run(toned, targets);
   const std::vector<FrameResult> untoned = run(coarse_, targets);

@@ -100,6 +100,16 @@ DEFAULT_SETTINGS: dict[str, Any] = {
 }
 
 
+def _rms_mm(a: FloatArray, b: FloatArray) -> float:
+    """RMS over the markers (rows) of the 3-D distance |a − b|."""
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
+
+
+def _explained(rms_mm: float, displacement_rms_mm: float) -> float:
+    """1 − rms / displacement (NaN for a shape that moves no marker)."""
+    return 1.0 - rms_mm / displacement_rms_mm if displacement_rms_mm > 0 else float("nan")
+
+
 @dataclass(frozen=True)
 class ShapeFit:
     """The fit of one target shape (lengths in mm)."""
@@ -133,9 +143,7 @@ class ShapeFit:
     @property
     def from_rest_explained(self) -> float:
         """``explained`` at the equilibrium reached from the rest state."""
-        if self.displacement_rms_mm <= 0:
-            return float("nan")
-        return 1.0 - self.from_rest_rms_mm / self.displacement_rms_mm
+        return _explained(self.from_rest_rms_mm, self.displacement_rms_mm)
 
     def summary(self) -> dict[str, Any]:
         """The numbers, JSON-ready."""
@@ -301,31 +309,6 @@ def _forward(
     return _forward_ramp(worker, activations, jaw, CONTACT_RAMP_FRAMES, timeout_s, contact)
 
 
-def _forward_from(
-    worker: ModelWorker,
-    state: pb.SimulationState,
-    activations: FloatArray,
-    jaw: FloatArray,
-    timeout_s: float,
-    contact: dict[str, Any] | None,
-) -> tuple[FloatArray, FloatArray]:
-    """(markers, nodes) in mm of the equilibrium of (activations, jaw) that Newton
-    reaches from ``state``, to the forward solve's tolerance: from the inverse's final
-    state, the equilibrium the inverse found."""
-    request = build_forward_request(activations[None], jaw[None], include_nodes=True)
-    request.newton.max_iterations = FORWARD_MAX_NEWTON_ITERATIONS
-    request.warm_start.CopyFrom(state)
-    if contact:
-        request.contact.CopyFrom(pb.ContactSettings(**contact))
-    result = run_forward(worker.process, request, timeout_per_frame_s=timeout_s)
-    if result.failed_frames or result.nodes_m is None or not len(result.markers_m):
-        raise PhysemeError(
-            "no equilibrium near the inverse's final state at its activations "
-            f"(Newton: {', '.join(result.status) or 'no frame'})"
-        )
-    return result.markers_m[-1] * 1e3, result.nodes_m[-1] * 1e3
-
-
 class _ForwardFailedError(PhysemeError):
     """The forward solve of the ramp's last frame did not converge."""
 
@@ -337,12 +320,17 @@ def _forward_ramp(
     steps: int,
     timeout_s: float,
     contact: dict[str, Any] | None,
+    warm_start: pb.SimulationState | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """:func:`_forward` along ``steps`` equal steps from the rest state, each frame
-    warm-started from the one before."""
+    warm-started from the one before; with ``warm_start`` (``steps`` 1), the
+    equilibrium Newton reaches from that state instead: from the inverse's final
+    state, the equilibrium the inverse found, to the forward solve's tolerance."""
     ramp = np.arange(1, steps + 1)[:, None] / steps
     request = build_forward_request(activations * ramp, jaw * ramp, include_nodes=True)
     request.newton.max_iterations = FORWARD_MAX_NEWTON_ITERATIONS
+    if warm_start is not None:
+        request.warm_start.CopyFrom(warm_start)
     if contact:
         request.contact.CopyFrom(pb.ContactSettings(**contact))
     result = run_forward(worker.process, request, timeout_per_frame_s=timeout_s)
@@ -395,26 +383,23 @@ def fit_shape(
         contact = options.get("contact")
         rest_mm, rest_nodes_mm = _forward(worker, activations, jaw, reply_timeout_s, contact)
         if state is not None and state.positions:
-            fit_mm, nodes_mm = _forward_from(
-                worker, state, activations, jaw, reply_timeout_s, contact
+            fit_mm, nodes_mm = _forward_ramp(
+                worker, activations, jaw, 1, reply_timeout_s, contact, warm_start=state
             )
         else:
             fit_mm, nodes_mm = rest_mm, rest_nodes_mm
     finally:
         worker.close()
     error = np.linalg.norm(fit_mm - target_mm, axis=1)
-    displacement = np.linalg.norm(target_mm - neutral_mm, axis=1)
-    rms = float(np.sqrt(np.mean(error**2)))
-    from_rest_rms = float(np.sqrt(np.mean(np.sum((rest_mm - target_mm) ** 2, axis=1))))
-    displacement_rms = float(np.sqrt(np.mean(displacement**2)))
-    explained = 1.0 - rms / displacement_rms if displacement_rms > 0 else float("nan")
+    rms = _rms_mm(fit_mm, target_mm)
+    displacement_rms = _rms_mm(target_mm, neutral_mm)
     result = ShapeFit(
         target=target,
         model=model.path,
         rms_mm=rms,
         max_error_mm=float(error.max()),
         displacement_rms_mm=displacement_rms,
-        explained=explained,
+        explained=_explained(rms, displacement_rms),
         activations={
             name: float(a) for name, a in zip(model.muscle_names, activations, strict=True)
         },
@@ -423,7 +408,7 @@ def fit_shape(
         status=str(row.status),
         lm_iterations=row.lm_iterations,
         inverse_rms_mm=row.marker_rms_mm,
-        from_rest_rms_mm=from_rest_rms,
+        from_rest_rms_mm=_rms_mm(rest_mm, target_mm),
         seconds=time.perf_counter() - started,
         target_markers_mm=target_mm,
         fit_markers_mm=fit_mm,

@@ -666,27 +666,26 @@ class IctOptions:
     lip_backing_from_slit_mm: float = 4.0
     #: Zones of the inner surface where the flesh slides on the bone (never into it;
     #: away from it only with sliding_lift_off) instead of being held or free:
-    #: "lip_backs" (the backs over the teeth, lip_backing_*), "jaw_body" (the
-    #: mandible's body and the masseter below the free band), "cheek_band" (the
-    #: free band between the jaws),
-    #: "cheek_upper" (the maxilla and the zygoma above the band, up to
+    #: "lip_backs" (the backs over the teeth, lip_backing_*), "jaw_body" (the mandible's
+    #: body and the masseter below the free band), "cheek_band" (the free band between
+    #: the jaws), "cheek_upper" (the maxilla and the zygoma above the band, up to
     #: cheek_slides_below_mm and in to cheek_upper_medial_mm). Measured at 27k tets,
-    #: explained on the shapes the issue names (mouthSmile_L, mouthStretch_L, mouthPucker, jawOpen) | the mean
-    #: over six others (cheekPuff_L, mouthFrown_L, mouthLowerDown_L, mouthPress_L,
-    #: mouthUpperUp_L, jawLeft), two-sided flat supports: held backs 0.632 0.54 0.47
-    #: 0.858 | 0.525; "lip_backs" 0.654 0.550 0.472 0.854 | 0.528; + "jaw_body" 0.651
-    #: 0.603 0.447 0.859 | 0.515 (the stretch's lower cheek follows the corner, the
-    #: others lose); + "cheek_band" 0.636 0.547 0.448 0.826 (the cheek between the
-    #: jaws bulges and hollows); + "cheek_upper" 0.635 0.584 0.484 0.846; the cut
-    #: rim's held walls sliding too: smile 0.595, stretch 0.509.
-    #: With curved supports (the builder's default) and lift-off (below), as a
+    #: explained on the shapes the issue names (mouthSmile_L, mouthStretch_L,
+    #: mouthPucker, jawOpen) | the mean over six others (cheekPuff_L, mouthFrown_L,
+    #: mouthLowerDown_L, mouthPress_L, mouthUpperUp_L, jawLeft), two-sided flat
+    #: supports: held backs 0.632 0.54 0.47 0.858 | 0.525; "lip_backs" 0.654 0.550 0.472
+    #: 0.854 | 0.528; + "jaw_body" 0.651 0.603 0.447 0.859 | 0.515 (the stretch's lower
+    #: cheek follows the corner, the others lose); + "cheek_band" 0.636 0.547 0.448
+    #: 0.826 (the cheek between the jaws bulges and hollows); + "cheek_upper" 0.635
+    #: 0.584 0.484 0.846; the cut rim's held walls sliding too: smile 0.595, stretch
+    #: 0.509. With curved supports (the builder's default) and lift-off (below), as a
     #: vestibule: "lip_backs" + "jaw_body" + "cheek_upper" (the default) 0.637 0.565
-    #: 0.496 0.856 | 0.554 (cheekPuff_L 0.463; one pressure for the whole mouth
-    #: instead of one per half: 0.631 0.564 0.497 0.859 | 0.547, cheekPuff_L 0.445);
-    #: with one pressure, + "cheek_band" 0.618 0.570 0.523 0.842 (cheekPuff_L 0.373);
-    #: "lip_backs" alone, two-sided 0.624 0.560 0.471 0.860 | 0.523 (cheekPuff_L
-    #: 0.291; the pressure's oral faces change the mesh). Meshes of the same spec
-    #: built with other TetGen seeds spread by ±0.015 (smile 0.617-0.657 over six).
+    #: 0.496 0.856 | 0.554 (cheekPuff_L 0.463; one pressure for the whole mouth instead
+    #: of one per half: 0.631 0.564 0.497 0.859 | 0.547, cheekPuff_L 0.445); with one
+    #: pressure, + "cheek_band" 0.618 0.570 0.523 0.842 (cheekPuff_L 0.373); "lip_backs"
+    #: alone, two-sided 0.624 0.560 0.471 0.860 | 0.523 (cheekPuff_L 0.291; the
+    #: pressure's oral faces change the mesh). Meshes of the same spec built with other
+    #: TetGen seeds spread by ±0.015 (smile 0.617-0.657 over six).
     sliding: tuple[str, ...] = ("lip_backs", "jaw_body", "cheek_upper")
     #: The sliding flesh may leave the bone (one-sided supports): it rests on the
     #: teeth and the bone as in the vestibule, where air (the intraoral pressure)
