@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -22,6 +24,25 @@ def test_help_explains_what_physeme_does() -> None:
     out = run("--help").stdout
     assert "physics-based speech animation" in out
     assert "worker" in out
+
+
+def test_help_paragraphs_reflow_to_the_terminal() -> None:
+    # At 80 columns the docstrings' own line breaks must not survive: each line of a
+    # paragraph is filled to the width, only its last may be short.
+    result = subprocess.run(
+        [str(PHYSEME), "model", "response", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+        env={**os.environ, "COLUMNS": "80"},
+    )
+    description = result.stdout.split("Usage:")[1].split("╭")[0].splitlines()[2:]
+    for line, following in itertools.pairwise(description):
+        if line.strip() and following.strip():
+            assert len(line.rstrip()) > 60, result.stdout
+    # Placeholders in angle brackets stay (the help is markdown: they are code spans).
+    assert "ict_<vertex" in run("model", "import-ict", "--help").stdout
 
 
 def test_version() -> None:

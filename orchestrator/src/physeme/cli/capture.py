@@ -169,7 +169,7 @@ def import_command(
     labels: Annotated[
         Path | None,
         typer.Option(
-            help="Folder of phone labels <take>.TextGrid|json|lab (default: beside each file).",
+            help="Folder of phone labels `<take>.TextGrid|json|lab` (default: beside each file).",
             file_okay=False,
         ),
     ] = None,
@@ -181,7 +181,7 @@ def import_command(
     """Import takes into the capture store: each file is read and checked (a bad file is
     a one-line error and nothing is stored), its arrays written content-addressed under
     the store's data folder, and the capture and its takes recorded in the database with
-    their phone labels (<take>.TextGrid, .json or .lab beside the file, or in --labels),
+    their phone labels (`<take>.TextGrid`, `.json` or `.lab` beside the file, or in --labels),
     which the physeme rebuild reads. Importing the same files again returns the existing
     capture."""
     from physeme.jobs.intake import import_capture_files

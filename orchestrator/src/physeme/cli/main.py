@@ -38,6 +38,7 @@ app = typer.Typer(
         "Each command group below has its own --help."
     ),
     no_args_is_help=True,
+    rich_markup_mode="markdown",
     pretty_exceptions_enable=False,
     add_completion=False,
 )

@@ -207,7 +207,7 @@ def import_ict_command(
     by the forensic soft-tissue depths, the mouth a slit through the lips, the lower
     face's inner surface the jaw interface; the generated face's 39 muscles are placed
     from the 68 landmarks (with the ICT face's own 8), each fibre of a fan driven
-    on its own unless --whole-muscles; markers sit on ICT vertices and are named ict_<vertex id>,
+    on its own unless --whole-muscles; markers sit on ICT vertices and are named `ict_<vertex id>`,
     so `physeme model fit-shape` can read targets off any ICT expression mesh. A
     preview PNG is written into the spec directory.
     """

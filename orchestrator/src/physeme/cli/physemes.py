@@ -49,7 +49,7 @@ def rebuild_command(
         Path | None,
         typer.Option(
             help="Phone labels that override those stored with the takes (e.g. corrected "
-            "by hand): LABELS/<capture>/<take>.json|TextGrid|lab or LABELS/<take>.<ext>.",
+            "by hand): `LABELS/<capture>/<take>.json|TextGrid|lab` or `LABELS/<take>.<ext>`.",
             file_okay=False,
             show_default=False,
         ),

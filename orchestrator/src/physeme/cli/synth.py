@@ -115,7 +115,7 @@ def synth_command(
         int | None, typer.Option("--set", help="Physeme set version (default: the current one).")
     ] = None,
     out: Annotated[
-        Path | None, typer.Option(help="Output folder (default: out/synth/<text>).")
+        Path | None, typer.Option(help="Output folder (default: `out/synth/<text>`).")
     ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the selection (same seed, same result).")] = 0,
     rate: Annotated[
