@@ -115,12 +115,14 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     # The template's 39 muscles, then the ICT face's own (both sides), each fan driven
     # as one fascicle per fibre, each with tets, and last the intraoral pressure (no
     # tets: it pushes on the mouth's free surface).
-    # Five fibres across each fan, three across the brow's (its coarse mesh resolves
-    # no more).
+    # Seven fibres across each fan, three across the brow's (its coarse mesh resolves
+    # no more), five across the narrow mentalis and incisivi.
     def across(name: str) -> range:
-        return range(
-            1, 4 if name.startswith(("corrugator", "frontalis", "procerus")) else 6
-        )
+        if name.startswith(("corrugator", "frontalis", "procerus")):
+            return range(1, 4)
+        if name.startswith(("mentalis", "incisivus")):
+            return range(1, 6)
+        return range(1, 8)
 
     fibre_muscles = [
         name
@@ -136,13 +138,16 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         for side in "lr"
         for k in across(name)
     ]
-    assert len(fibre_muscles) == 185
+    assert len(fibre_muscles) == 237
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
     )
     fibre = len(fibre_muscles)
-    assert counts[:fibre].min() >= 2, dict(zip(model.muscle_names, counts, strict=True))
+    # Every fascicle holds tets; at 27k the narrowest of seven hold one or two, most
+    # a dozen or more.
+    assert counts[:fibre].min() >= 1, dict(zip(model.muscle_names, counts, strict=True))
+    assert np.median(counts[:fibre]) >= 10
     assert (counts[fibre:] == 0).all()
     # The muscles carry their resting tone, the orbicularis oris and its incisivi
     # (which hold the lips closed at rest) the most, the pressures none: a muscle may
@@ -386,7 +391,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 185 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 237 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 

@@ -43,7 +43,7 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   interface and the skin, the peak stress scaled by ``muscle_stress_scale``;
   after them the ICT face's own muscles (:data:`ICT_MUSCLES`: incisivi, the lateral
   cheek's SMAS lift and the risorius' lateral slips), placed the same way; each fan
-  (five fibres, the brow's three: ``IctOptions.fan_fibres``) driven fibre by fibre, as
+  (seven fibres, the brow's three: ``IctOptions.fan_fibres``) driven fibre by fibre, as
   fascicles (:func:`fascicles`, ``IctOptions.fascicles``);
 * **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
   (:func:`marker_vertex_ids` reads the ids back), so a marker target can be read off
@@ -728,18 +728,31 @@ class IctOptions:
     #: Fibres across each fan of the template (the generated face has FAN_FIBRES), each
     #: a fascicle of its own: the fits' residuals are not one missing motion shared by
     #: the shapes (their first principal component holds 30 % of it) but fine detail
-    #: beside the mouth, which finer actuation reaches. 185 fibre actuators instead of
-    #: 121. Measured at 27k tets (smile, stretch, pucker, jawOpen | the six others'
-    #: mean): 3 fibres 0.759 0.769 0.751 0.913 | 0.761; 5 (the default) 0.812 0.803
-    #: 0.781 0.924 | 0.797, mouthClose 0.433 (over jawOpen 0.519). 7 leave a
-    #: corrugator fascicle without a tet at 27k, and 5 in the brow one without a tet at
-    #: the coarsest face (~17k tets), whose brow the mesh resolves coarsely (11 mm skin
-    #: spacing); in the mouth's muscles the narrowest of 5 hold 2 tets at 27k ...
-    fan_fibres: int = 5
-    #: ... except for the muscles whose name starts with a key (the first matching key
-    #: counts): the brow's keep 3.
+    #: beside the mouth, which finer actuation reaches. Measured at 27k tets (smile,
+    #: stretch, pucker, jawOpen | the six others' mean): 3 fibres (121 fibre actuators)
+    #: 0.759 0.769 0.751 0.913 | 0.761; 5 (185) 0.812 0.803 0.781 0.924 | 0.797,
+    #: mouthClose 0.433 (over jawOpen 0.519). With the later defaults (unpredicted
+    #: trials, the mentalis at 2x; same mesh): 5 0.853 0.805 0.826 0.927 | 0.829
+    #: (cheekPuff_L 0.850, mouthFrown_L 0.867, mouthLowerDown_L 0.825, mouthPress_L
+    #: 0.762, mouthUpperUp_L 0.783, jawLeft 0.886); 7 (the default, capped as below;
+    #: 237) 0.841 0.827 0.825 0.932 | 0.848 (0.861 0.890 0.846 0.784 0.798 0.909); 7
+    #: for the mentalis and the incisivi too (241) 0.839 0.835 0.835 0.933 | 0.851,
+    #: but the mentalis' middle fascicles hold one tet at 27k; the incisivi capped at
+    #: 3: press 0.771, upperUp 0.798, pucker 0.825. Fascicles hold fewer tets as they
+    #: multiply (at 27k the narrowest of 7 hold 1-2) ...
+    fan_fibres: int = 7
+    #: ... and the muscles whose name starts with a key (the first matching key counts)
+    #: carry at most this many: the brow's 3 (its mesh is coarse, 11 mm skin spacing: 5
+    #: leave a brow fascicle without a tet at the coarsest face, ~17k tets), the
+    #: narrow fans of the mentalis and the incisivi (4 and 3 mm across) 5.
     fan_fibres_by_prefix: dict[str, int] = field(
-        default_factory=lambda: {"corrugator": 3, "frontalis": 3, "procerus": 3}
+        default_factory=lambda: {
+            "corrugator": 3,
+            "frontalis": 3,
+            "procerus": 3,
+            "mentalis": 5,
+            "incisivus": 5,
+        }
     )
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
@@ -1332,7 +1345,8 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         return fascicles(fibred) if options.fascicles else fibred
 
     def fan_fibres(name: str) -> int:
-        return int(by_prefix(name, options.fan_fibres_by_prefix, options.fan_fibres))
+        cap = by_prefix(name, options.fan_fibres_by_prefix, options.fan_fibres)
+        return int(min(options.fan_fibres, cap))
 
     def stress_scale(name: str) -> float:
         return options.muscle_stress_scale * by_prefix(name, options.muscle_stress_by_prefix, 1.0)
