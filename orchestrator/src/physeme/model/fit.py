@@ -429,25 +429,6 @@ def largest_changes(activations: dict[str, float]) -> list[tuple[str, float]]:
     return sorted(activations.items(), key=lambda kv: -abs(kv[1]))
 
 
-def _shaded(ax: Any, vertices: FloatArray, faces: npt.NDArray[np.int64], alpha: float) -> None:
-    """Front view of a triangle surface with Lambert shading, drawn back to front."""
-    from matplotlib.collections import PolyCollection
-
-    tri = vertices[faces]
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True) + 1e-12
-    light = np.array([-0.55, 0.6, 0.6]) / np.linalg.norm([-0.55, 0.6, 0.6])
-    shade = np.clip(0.25 + 0.75 * (normals @ light), 0.12, 1.0)
-    order = np.argsort(tri[:, :, 2].mean(axis=1))
-    order = order[normals[order, 2] > 0]
-    colors = np.column_stack(
-        [0.93 * shade[order], 0.78 * shade[order], 0.68 * shade[order], np.full(len(order), alpha)]
-    )
-    ax.add_collection(
-        PolyCollection(list(tri[order][:, :, :2]), facecolors=colors, edgecolors="none")
-    )
-
-
 def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
     """Three front views: the target (its face and markers), the fit (the model's skin at
     the solution, markers), and the per-marker error (colour) with the target's
@@ -456,6 +437,8 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from physeme.model.render import draw_skin
 
     fig, axes = plt.subplots(1, 3, figsize=(18, 7.5), dpi=100)
     _, polygons = read_obj(fit.target)
@@ -466,10 +449,10 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
     )
     lo = fit.neutral_markers_mm.min(axis=0) - 15.0
     hi = fit.neutral_markers_mm.max(axis=0) + 15.0
-    _shaded(axes[0], target_mesh, triangles, 1.0)
+    draw_skin(axes[0], target_mesh, triangles)
     axes[0].scatter(*fit.target_markers_mm[:, :2].T, s=5, c="k", zorder=5)
     axes[0].set_title("target: " + " + ".join(p.name for p in (fit.target, *fit.added)))
-    _shaded(axes[1], fit.fit_nodes_mm, model.skin_triangles, 1.0)
+    draw_skin(axes[1], fit.fit_nodes_mm, model.skin_triangles)
     axes[1].scatter(*fit.fit_markers_mm[:, :2].T, s=5, c="tab:blue", zorder=5, label="fit")
     axes[1].scatter(
         *fit.target_markers_mm[:, :2].T, s=5, c="k", marker="x", zorder=5, label="target"
@@ -481,7 +464,7 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
         fontsize=9,
     )
     error = np.linalg.norm(fit.fit_markers_mm - fit.target_markers_mm, axis=1)
-    _shaded(axes[2], model.nodes_m * 1e3, model.skin_triangles, 0.35)
+    draw_skin(axes[2], model.nodes_m * 1e3, model.skin_triangles, alpha=0.35)
     d = fit.target_markers_mm - fit.neutral_markers_mm
     axes[2].quiver(
         fit.neutral_markers_mm[:, 0], fit.neutral_markers_mm[:, 1], d[:, 0], d[:, 1],

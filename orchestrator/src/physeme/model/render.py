@@ -28,8 +28,10 @@ VIEWS: dict[str, FloatArray] = {
 }
 
 
-#: The light, fixed relative to the viewer, so every view is lit from its upper left.
-LIGHT = np.array([-0.55, 0.6, 0.6]) / np.linalg.norm([-0.55, 0.6, 0.6])
+#: The light, fixed relative to the viewer: from a little above and left of the eye, so
+#: every view is lit alike and both cheeks of a front view show (a light further to the
+#: side left the far cheek of a coarse skin in the dark).
+LIGHT = np.array([-0.3, 0.35, 0.89]) / np.linalg.norm([-0.3, 0.35, 0.89])
 
 
 def draw_skin(
