@@ -517,6 +517,10 @@ def test_bad_inputs_are_clear_errors(
         fit_shape(imported, small)
     with pytest.raises(IctError, match="no generic_neutral_mesh.obj"):
         import_ict(tmp_path, tmp_path / "out")
+    # The coarsest face cannot carry seven fascicles per fan: the builder's refusal
+    # says what to do.
+    with pytest.raises(PhysemeError, match="no tet centroid.*--fan-fibres 5"):
+        import_ict(ict_dir, tmp_path / "coarse", target_tets=3000)
     with pytest.raises(PhysemeError):
         fit_shape(imported, tmp_path / "missing.obj")
     with pytest.raises(IctError, match="no ICT muscle 'buccinator'"):

@@ -739,7 +739,8 @@ class IctOptions:
     #: for the mentalis and the incisivi too (241) 0.839 0.835 0.835 0.933 | 0.851,
     #: but the mentalis' middle fascicles hold one tet at 27k; the incisivi capped at
     #: 3: press 0.771, upperUp 0.798, pucker 0.825. Fascicles hold fewer tets as they
-    #: multiply (at 27k the narrowest of 7 hold 1-2) ...
+    #: multiply (at 27k the narrowest of 7 hold 1-2; 7 need about 25k tets: at 20k and
+    #: at the coarsest face, ~17k, a fascicle holds none, and 5 build there) ...
     fan_fibres: int = 7
     #: ... and the muscles whose name starts with a key (the first matching key counts)
     #: carry at most this many: the brow's 3 (its mesh is coarse, 11 mm skin spacing: 5
@@ -1475,6 +1476,7 @@ def import_ict(
     from physeme.model.render import render_views
     from physeme.settings import find_executable
 
+    options = options or IctOptions()
     spec_dir = spec_dir or out.parent / f"{out.name}-spec"
     if spec_dir.resolve() == out.resolve():
         raise IctError(f"{out}: the spec and the bundle need different directories")
@@ -1503,7 +1505,13 @@ def import_ict(
     result = subprocess.run(command, capture_output=True, text=True, check=False)
     if result.returncode != 0:
         lines = result.stderr.strip().splitlines()
-        raise PhysemeError(
-            lines[-1] if lines else f"physeme-model build failed ({result.returncode})"
-        )
+        message = lines[-1] if lines else f"physeme-model build failed ({result.returncode})"
+        if "contains no tet centroid" in message and options.fascicles:
+            # The usual cause: a coarse mesh under the fans' many narrow fascicles.
+            message += (
+                f"; at ~{target_tets} tets the fans' {options.fan_fibres} fibres are too "
+                "narrow for the mesh: import with fewer (--fan-fibres 5 builds from the "
+                "coarsest face up) or more --tets"
+            )
+        raise PhysemeError(message)
     return IctImport(spec_dir, out, face, json.loads(result.stdout), preview)
