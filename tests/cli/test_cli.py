@@ -14,9 +14,17 @@ import physeme
 PHYSEME = Path(sys.executable).parent / "physeme"
 
 
-def run(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+def run(
+    *args: str, check: bool = True, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """``physeme ARGS``; ``env``: variables set on top of this process's environment."""
     return subprocess.run(
-        [str(PHYSEME), *args], capture_output=True, text=True, check=check, timeout=60
+        [str(PHYSEME), *args],
+        capture_output=True,
+        text=True,
+        check=check,
+        timeout=60,
+        env={**os.environ, **(env or {})},
     )
 
 
@@ -29,14 +37,7 @@ def test_help_explains_what_physeme_does() -> None:
 def test_help_paragraphs_reflow_to_the_terminal() -> None:
     # At 80 columns the docstrings' own line breaks must not survive: each line of a
     # paragraph is filled to the width, only its last may be short.
-    result = subprocess.run(
-        [str(PHYSEME), "model", "response", "--help"],
-        capture_output=True,
-        text=True,
-        check=True,
-        timeout=60,
-        env={**os.environ, "COLUMNS": "80"},
-    )
+    result = run("model", "response", "--help", env={"COLUMNS": "80"})
     description = result.stdout.split("Usage:")[1].split("╭")[0].splitlines()[2:]
     for line, following in itertools.pairwise(description):
         if line.strip() and following.strip():
