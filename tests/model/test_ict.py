@@ -306,7 +306,8 @@ def test_fit_recovers_a_shape_the_model_made(
     activations[relaxed] = 0.5 * model.activation_lower[relaxed]
     jaw = np.array([np.radians(6.0), 0.0, 0.0])
     request = pb.Forward(
-        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=jaw.tolist())]
+        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=jaw.tolist())],
+        include_nodes=True,
     )
     with WorkerProcess() as worker:
         worker.request(pb.LoadModel(path=str(imported)))
@@ -315,6 +316,9 @@ def test_fit_recovers_a_shape_the_model_made(
         )
     markers = np.frombuffer(
         replies[0].forward_frame.marker_positions, dtype="<f8"
+    ).reshape(-1, 3)
+    made_nodes_mm = 1e3 * np.frombuffer(
+        replies[0].forward_frame.node_positions, dtype="<f8"
     ).reshape(-1, 3)
     vertices, polygons = read_obj(ict_dir / "generic_neutral_mesh.obj")
     vertices[marker_vertex_ids(model.marker_names)] = markers * 1e2  # m → cm
@@ -333,23 +337,33 @@ def test_fit_recovers_a_shape_the_model_made(
     normals = np.asarray(model.proto.slide_normals).reshape(-1, 3)
     on_skull = ~np.asarray(model.proto.slide_on_jaw, dtype=bool)
     assert list(model.proto.slide_lift_off) == [True] * len(slide)
-    moved = fit.fit_nodes_mm[slide[on_skull]] - model.nodes_m[slide[on_skull]] * 1e3
     curvature = (
         np.asarray(model.proto.slide_curvatures).reshape(-1, 3, 3)[on_skull] * 1e-3
     )
     assert np.abs(curvature).max() > 1e-3  # Curved supports: radii under 1 m somewhere.
-    gap_mm = np.einsum("ij,ij->i", moved, normals[on_skull]) + 0.5 * np.einsum(
-        "ij,ijk,ik->i", moved, curvature, moved
-    )
-    tangential_mm = np.linalg.norm(moved, axis=1)
+
+    def gap_and_slide_mm(nodes_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        moved = nodes_mm[slide[on_skull]] - model.nodes_m[slide[on_skull]] * 1e3
+        gap = np.einsum("ij,ij->i", moved, normals[on_skull]) + 0.5 * np.einsum(
+            "ij,ijk,ik->i", moved, curvature, moved
+        )
+        return gap, np.linalg.norm(moved, axis=1)
+
+    made_gap_mm, made_slide_mm = gap_and_slide_mm(made_nodes_mm)
+    gap_mm, tangential_mm = gap_and_slide_mm(fit.fit_nodes_mm)
     assert tangential_mm.max() > 0.5
-    assert gap_mm.max() < 0.02 * tangential_mm.max(), (
-        gap_mm.max(),
-        tangential_mm.max(),
-    )
-    # Most of it stays on the bone (the pull lifts only some of it off).
+    for gaps, slides in ((made_gap_mm, made_slide_mm), (gap_mm, tangential_mm)):
+        assert gaps.max() < 0.02 * slides.max(), (gaps.max(), slides.max())
+    # In the made shape most of it stays on the bone (the pull lifts only some of it
+    # off), and the fit lifts about as much: other activations reach the same markers
+    # (the fit is not unique), so its contact state is compared, not held node by node.
+    made_on_bone = np.abs(made_gap_mm) < 0.02 * made_slide_mm.max()
     on_bone = np.abs(gap_mm) < 0.02 * tangential_mm.max()
-    assert on_bone.mean() > 0.5, on_bone.mean()
+    assert made_on_bone.mean() > 0.5, made_on_bone.mean()
+    assert abs(on_bone.mean() - made_on_bone.mean()) < 0.15, (
+        on_bone.mean(),
+        made_on_bone.mean(),
+    )
     # The reported fit is the equilibrium the inverse solved (the same markers' RMS).
     assert fit.inverse_rms_mm is not None
     assert abs(fit.rms_mm - fit.inverse_rms_mm) < 0.02 + 0.05 * fit.rms_mm
