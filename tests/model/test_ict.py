@@ -138,7 +138,7 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         for side in "lr"
         for k in across(name)
     ]
-    assert len(fibre_muscles) == 237
+    assert len(fibre_muscles) == 251
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
@@ -405,7 +405,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 237 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 251 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 

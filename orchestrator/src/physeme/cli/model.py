@@ -180,8 +180,8 @@ def import_ict_command(
         typer.Option(
             "--fascicles/--whole-muscles",
             help="Drive each fibre of a fan muscle as its own fascicle "
-            "(zygomaticus_major_1_l … _7_l; 237 muscle actuators), or each muscle as one "
-            "(47).",
+            "(zygomaticus_major_1_l … _7_l; 251 muscle actuators), or each muscle as one "
+            "(49).",
         ),
     ] = True,
     fan_fibres: Annotated[
@@ -192,7 +192,7 @@ def import_ict_command(
             show_default=False,
             help="Fibres across each fan muscle of the lower and mid face (default 7, "
             "IctOptions.fan_fibres; the brow's carry at most 3, the mentalis' and the "
-            "incisivi's at most 5): 5 gives 185 fascicles, 3 gives 121. At 27k tets the "
+            "incisivi's at most 5): 5 gives 195 fascicles, 3 gives 127. At 27k tets the "
             "narrowest of 7 hold 1-2 tets; a fibre that holds none is refused by the "
             "builder (a finer --tets helps).",
         ),

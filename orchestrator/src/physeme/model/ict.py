@@ -42,7 +42,8 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   :data:`TEMPLATE_LANDMARKS`), each template depth interpolated between the bone
   interface and the skin, the peak stress scaled by ``muscle_stress_scale``;
   after them the ICT face's own muscles (:data:`ICT_MUSCLES`: incisivi, the lateral
-  cheek's SMAS lift and the risorius' lateral slips), placed the same way; each fan
+  cheek's SMAS lift, the risorius' lateral slips and the nasolabial fold's dermal
+  insertions), placed the same way; each fan
   (seven fibres, the brow's three: ``IctOptions.fan_fibres``) driven fibre by fibre, as
   fascicles (:func:`fascicles`, ``IctOptions.fascicles``);
 * **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
@@ -190,6 +191,19 @@ ICT_MUSCLES: dict[
     # and forward along the dental arch (pucker).
     "incisivus_superior": ((8.0, 10.0, 0.1), (25.0, 1.5, 0.5), 2.5, 3.0),
     "incisivus_inferior": ((8.0, -12.0, 0.1), (25.0, -1.5, 0.5), 2.5, 3.0),
+    # The nasolabial fold's dermal insertions (slips of the upper lip's elevators and of
+    # the SMAS into the fold's skin): from deep over the maxilla lateral of the fold to
+    # the skin along it, the fan spanning the fold from beside the ala (template
+    # (15.6, 25.7)) to beside the corner (28.4, 4.3). When the upper lip rises the fold
+    # deepens: in ICT's mouthUpperUp_L the skin in it moves up and back while the cheek
+    # beside it bulges forward; without them the fits bulged the fold forward too.
+    # Measured at 27k tets (seven fascicles per fan), without | with: mouthUpperUp_L
+    # 0.798 | 0.801, mouthPress_L 0.784 | 0.803, cheekPuff_L 0.861 | 0.866, mouthFrown_L
+    # 0.890 | 0.890, mouthLowerDown_L 0.846 | 0.846, jawLeft 0.909 | 0.918 (the six's
+    # mean 0.848 | 0.854); smile 0.841 | 0.854, stretch 0.827 | 0.839, pucker 0.825 |
+    # 0.839, jawOpen 0.932 | 0.931. The origin at depth 0.35 instead of 0.1 (its tube
+    # clear of the flesh that slides on the maxilla): the six's mean 0.849.
+    "nasolabial": ((32.0, 21.0, 0.1), (22.0, 15.0, 0.9), 3.0, 25.0),
 }
 
 
