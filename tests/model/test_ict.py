@@ -518,6 +518,18 @@ def test_combined_target_adds_the_displacements_of_the_added_shapes(
     alone.write_text((ict_dir / "mouthClose.obj").read_text())
     with pytest.raises(IctError, match="no generic_neutral_mesh.obj beside it"):
         combined_target_mm(ict_dir / "jawOpen.obj", [alone])
+    # A weight scales the whole combination's displacement from the neutral.
+    third = combined_target_mm(
+        ict_dir / "jawOpen.obj", [ict_dir / "mouthClose.obj"], 0.3
+    )
+    np.testing.assert_allclose(third, neutral + 0.3 * (combined - neutral), atol=1e-9)
+    assert np.abs(third - combined)[moved].max() > 1.0
+    with pytest.raises(IctError, match="no generic_neutral_mesh.obj beside it"):
+        combined_target_mm(alone, weight=0.5)
+    np.testing.assert_array_equal(combined_target_mm(alone, weight=1.0), close)
+    for weight in (0.0, -0.3, 1.5, float("nan")):
+        with pytest.raises(IctError, match=r"weight must lie in \(0, 1\]"):
+            combined_target_mm(ict_dir / "jawOpen.obj", weight=weight)
 
 
 def test_bad_inputs_are_clear_errors(
@@ -542,6 +554,22 @@ def test_bad_inputs_are_clear_errors(
     with pytest.raises(IctError, match="no sliding zone 'lips' \\(known: lip_backs, "):
         build_ict_face(ict_dir, tmp_path / "spec", IctOptions(sliding=("lips",)))
     assert not (tmp_path / "spec").exists()
+    refused = subprocess.run(
+        [
+            str(PHYSEME),
+            "model",
+            "fit-shape",
+            str(imported),
+            str(ict_dir / "jawOpen.obj"),
+        ]
+        + ["--weight", "1.5", "--png", str(tmp_path / "no.png")],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+    )
+    assert refused.returncode == 2 and "--weight" in refused.stderr, refused.stderr
+    assert not (tmp_path / "no.png").exists()
 
 
 def test_a_fit_must_end_at_its_target(imported: Path, ict_dir: Path) -> None:

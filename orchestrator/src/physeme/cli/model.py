@@ -267,6 +267,16 @@ def fit_shape_command(
             "them (repeatable): ICT's mouthClose is made to be used over jawOpen.",
         ),
     ] = None,
+    weight: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="The combination's weight: its displacement from the neutral scaled by "
+            "this, as a rig drives a shape part of the way (0.3: jawOpen with mouthClose "
+            "is the lips sealed over a jaw a third open).",
+        ),
+    ] = 1.0,
     png: Annotated[
         Path | None,
         typer.Option(help="Where to write the picture (default: TARGET-fit.png here)."),
@@ -307,6 +317,7 @@ def fit_shape_command(
         settings=inverse_settings({"contact": contact}),
         reply_timeout_s=timeout_s,
         added=add or (),
+        weight=weight,
     )
     summary = result.summary()
     if output is OutputFormat.json:
@@ -354,6 +365,14 @@ def response_command(
             "(repeatable), as in fit-shape.",
         ),
     ] = None,
+    weight: Annotated[
+        float,
+        typer.Option(
+            min=0.0,
+            max=1.0,
+            help="Every combination's weight, as in fit-shape.",
+        ),
+    ] = 1.0,
     amplitude: Annotated[
         float,
         typer.Option(min=0.01, max=1.0, help="Activation each actuator's response is solved at."),
@@ -380,7 +399,7 @@ def response_command(
 
     model = read_bundle(bundle)
     shapes = [
-        (path, target_markers_mm(model, combined_target_mm(path, add or ()), path))
+        (path, target_markers_mm(model, combined_target_mm(path, add or (), weight), path))
         for path in targets
     ]
     with Progress(

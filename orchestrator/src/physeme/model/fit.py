@@ -139,6 +139,8 @@ class ShapeFit:
     png: Path | None = None
     #: Shapes whose displacements were added to the target (combined_target_mm).
     added: tuple[Path, ...] = ()
+    #: The combination's weight (combined_target_mm).
+    weight: float = 1.0
 
     @property
     def from_rest_explained(self) -> float:
@@ -150,6 +152,7 @@ class ShapeFit:
         return {
             "target": str(self.target),
             "added": [str(p) for p in self.added],
+            "weight": self.weight,
             "model": str(self.model),
             "rms_mm": self.rms_mm,
             "max_error_mm": self.max_error_mm,
@@ -174,21 +177,28 @@ class ShapeFit:
         }
 
 
-def combined_target_mm(target: Path, added: Sequence[Path] = ()) -> FloatArray:
-    """The vertices (mm) of ``target`` with the displacements of the ``added`` shapes.
+def combined_target_mm(target: Path, added: Sequence[Path] = (), weight: float = 1.0) -> FloatArray:
+    """The vertices (mm) of ``target`` with the displacements of the ``added`` shapes,
+    the whole displacement from the neutral at ``weight``.
 
-    How a blendshape rig combines expressions: target + Σ (shape − neutral), the
-    neutral being the ICT folder's generic_neutral_mesh.obj beside each added shape.
-    ICT-FaceKit's mouthClose, like ARKit's, is made to be used over jawOpen: alone it
-    lifts the lower lip through the upper teeth.
+    How a blendshape rig combines expressions: neutral + weight · (target − neutral +
+    Σ (shape − neutral)), the neutral being the ICT folder's generic_neutral_mesh.obj
+    beside each shape. ICT-FaceKit's mouthClose, like ARKit's, is made to be used over
+    jawOpen: alone it lifts the lower lip through the upper teeth. A rig seldom drives
+    a shape at 1: ``weight`` 0.3 of jawOpen with mouthClose is a mouth closed over a jaw
+    opened a third of the way (the lower incisors ~10 mm down).
 
     Raises:
-        IctError: a mesh is unreadable or not ICT topology, or an added shape has no
-            neutral beside it.
+        IctError: a mesh is unreadable or not ICT topology, an added shape (or, with a
+            weight other than 1, the target) has no neutral beside it, or the weight is
+            not a finite number in (0, 1].
     """
+    if not (math.isfinite(weight) and 0.0 < weight <= 1.0):
+        raise IctError(f"the shape's weight must lie in (0, 1], not {weight}")
     vertices = read_obj_vertices(target)
     neutrals: dict[Path, FloatArray] = {}  # One read per folder.
-    for shape in added:
+
+    def neutral_beside(shape: Path) -> FloatArray:
         neutral = shape.parent / NEUTRAL_MESH
         if neutral not in neutrals:
             if not neutral.is_file():
@@ -196,7 +206,13 @@ def combined_target_mm(target: Path, added: Sequence[Path] = ()) -> FloatArray:
                     f"{shape}: no {NEUTRAL_MESH} beside it to take its displacement from"
                 )
             neutrals[neutral] = read_obj_vertices(neutral)
-        vertices = vertices + read_obj_vertices(shape) - neutrals[neutral]
+        return neutrals[neutral]
+
+    for shape in added:
+        vertices = vertices + read_obj_vertices(shape) - neutral_beside(shape)
+    if weight != 1.0:
+        neutral = neutral_beside(target)
+        vertices = neutral + weight * (vertices - neutral)
     return vertices
 
 
@@ -350,12 +366,15 @@ def fit_shape(
     stages: tuple[float, ...] = DEFAULT_STAGES,
     reply_timeout_s: float = 600.0,
     added: Sequence[Path] = (),
+    weight: float = 1.0,
 ) -> ShapeFit:
     """Fits the ICT-topology mesh ``target`` with the model ``bundle`` (see the module).
 
     Args:
         added: Shapes whose displacements from the neutral are added to the target's
             (:func:`combined_target_mm`; e.g. mouthClose over jawOpen).
+        weight: The combination's weight, its displacement from the neutral scaled by
+            it (:func:`combined_target_mm`).
         png: Where to write the picture (None: no picture).
         settings: InverseSettings fields over :data:`DEFAULT_SETTINGS`.
         stages: The continuation (:data:`DEFAULT_STAGES`), e.g. ``(0.5, 1.0, 1.0)``;
@@ -370,7 +389,7 @@ def fit_shape(
     started = time.perf_counter()
     _check_stages(stages)
     model = read_bundle(bundle)
-    target_vertices = combined_target_mm(target, added)
+    target_vertices = combined_target_mm(target, added, weight)
     target_mm = target_markers_mm(model, target_vertices, target)
     neutral_mm = model.marker_positions_m() * 1e3
     options = {**DEFAULT_SETTINGS, **(settings or {})}
@@ -416,6 +435,7 @@ def fit_shape(
         fit_nodes_mm=nodes_mm,
         target_vertices_mm=target_vertices,
         added=tuple(added),
+        weight=weight,
     )
     if png is not None:
         render_fit(png, model, result)
@@ -451,7 +471,10 @@ def render_fit(path: Path, model: ModelBundle, fit: ShapeFit) -> Path:
     hi = fit.neutral_markers_mm.max(axis=0) + 15.0
     draw_skin(axes[0], target_mesh, triangles)
     axes[0].scatter(*fit.target_markers_mm[:, :2].T, s=5, c="k", zorder=5)
-    axes[0].set_title("target: " + " + ".join(p.name for p in (fit.target, *fit.added)))
+    combination = " + ".join(p.name for p in (fit.target, *fit.added))
+    if fit.weight != 1.0:
+        combination = f"{fit.weight:g} × ({combination})"
+    axes[0].set_title("target: " + combination)
     draw_skin(axes[1], fit.fit_nodes_mm, model.skin_triangles)
     axes[1].scatter(*fit.fit_markers_mm[:, :2].T, s=5, c="tab:blue", zorder=5, label="fit")
     axes[1].scatter(
