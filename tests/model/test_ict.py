@@ -116,13 +116,19 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     # as one fascicle per fibre, each with tets, and last the intraoral pressure (no
     # tets: it pushes on the mouth's free surface).
     # Seven fibres across each fan, three across the brow's (its coarse mesh resolves
-    # no more), five across the narrow mentalis and incisivi.
+    # no more), five across the narrow mentalis and incisivi, the small depressor septi
+    # one (named without a number).
     def across(name: str) -> range:
         if name.startswith(("corrugator", "frontalis", "procerus")):
             return range(1, 4)
         if name.startswith(("mentalis", "incisivus")):
             return range(1, 6)
         return range(1, 8)
+
+    def fascicles_of(name: str, side: str) -> list[str]:
+        if name == "depressor_septi":
+            return [f"{name}_{side}"]
+        return [f"{name}_{k}_{side}" for k in across(name)]
 
     fibre_muscles = [
         name
@@ -133,12 +139,9 @@ def test_import_writes_a_valid_model_on_ict_vertices(
             else [fascicle_name(m.name, m.side, k) for k in across(m.name)]
         )
     ] + [
-        f"{name}_{k}_{side}"
-        for name in ICT_MUSCLES
-        for side in "lr"
-        for k in across(name)
+        name for ict in ICT_MUSCLES for side in "lr" for name in fascicles_of(ict, side)
     ]
-    assert len(fibre_muscles) == 251
+    assert len(fibre_muscles) == 253
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
@@ -405,7 +408,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 251 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 253 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 

@@ -30,7 +30,7 @@ PHYSEME = Path(sys.executable).parent / "physeme"
 
 @pytest.fixture(scope="module")
 def bundle(ict_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    # The coarsest ICT face (~17k tets), one drive per muscle: 51 actuators.
+    # The coarsest ICT face (~17k tets), one drive per muscle: 53 actuators.
     root = tmp_path_factory.mktemp("ict-response")
     options = IctOptions(fascicles=False)
     import_ict(ict_dir, root / "bundle", target_tets=3000, options=options)

@@ -180,8 +180,8 @@ def import_ict_command(
         typer.Option(
             "--fascicles/--whole-muscles",
             help="Drive each fibre of a fan muscle as its own fascicle "
-            "(zygomaticus_major_1_l … _7_l; 251 muscle actuators), or each muscle as one "
-            "(49).",
+            "(zygomaticus_major_1_l … _7_l; 253 muscle actuators), or each muscle as one "
+            "(51).",
         ),
     ] = True,
     fan_fibres: Annotated[
@@ -192,9 +192,9 @@ def import_ict_command(
             show_default=False,
             help="Fibres across each fan muscle of the lower and mid face (default 7, "
             "IctOptions.fan_fibres; the brow's carry at most 3, the mentalis' and the "
-            "incisivi's at most 5): 5 gives 195 fascicles, 3 gives 127. At 27k tets the "
-            "narrowest of 7 hold 1-2 tets; a fibre that holds none is refused by the "
-            "builder (a finer --tets helps).",
+            "incisivi's at most 5, the depressor septi's 1): 5 gives 197 fascicles, 3 "
+            "gives 129. At 27k tets the narrowest of 7 hold 1-2 tets; a fibre that holds "
+            "none is refused by the builder (a finer --tets helps).",
         ),
     ] = None,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (

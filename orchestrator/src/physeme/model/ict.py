@@ -42,8 +42,8 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   :data:`TEMPLATE_LANDMARKS`), each template depth interpolated between the bone
   interface and the skin, the peak stress scaled by ``muscle_stress_scale``;
   after them the ICT face's own muscles (:data:`ICT_MUSCLES`: incisivi, the lateral
-  cheek's SMAS lift, the risorius' lateral slips and the nasolabial fold's dermal
-  insertions), placed the same way; each fan
+  cheek's SMAS lift, the risorius' lateral slips, the nasolabial fold's dermal
+  insertions and the depressor septi), placed the same way; each fan
   (seven fibres, the brow's three: ``IctOptions.fan_fibres``) driven fibre by fibre, as
   fascicles (:func:`fascicles`, ``IctOptions.fascicles``);
 * **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
@@ -204,6 +204,17 @@ ICT_MUSCLES: dict[
     # 0.839, jawOpen 0.932 | 0.931. The origin at depth 0.35 instead of 0.1 (its tube
     # clear of the flesh that slides on the maxilla): the six's mean 0.849.
     "nasolabial": ((32.0, 21.0, 0.1), (22.0, 15.0, 0.9), 3.0, 25.0),
+    # Depressor septi nasi: from the incisive fossa of the maxilla over the central
+    # incisors (deep, behind the upper lip) up to the columella's base; it draws the
+    # nose's tip down and back. In ICT's mouthPucker the tip and the columella move
+    # 1-1.2 mm down and 1.2-1.8 mm back; without it the fits left them in place or
+    # pushed them up with the lip (2-2.5 mm errors there). One fascicle a side (a
+    # small muscle, 2 mm across). Measured at 27k tets, without | with: mouthPucker
+    # 0.839 | 0.873, mouthUpperUp_L 0.801 | 0.814, mouthStretch_L 0.839 | 0.825 (the
+    # same muscles at other levels: the depressor stays near rest), mouthPress_L
+    # 0.803 | 0.781 (with three fascicles a side 0.816: the press' fit varies by 0.02
+    # with any change to the actuators).
+    "depressor_septi": ((4.0, 12.0, 0.1), (2.5, 26.0, 0.8), 2.0, 2.0),
 }
 
 
@@ -759,7 +770,8 @@ class IctOptions:
     #: ... and the muscles whose name starts with a key (the first matching key counts)
     #: carry at most this many: the brow's 3 (its mesh is coarse, 11 mm skin spacing: 5
     #: leave a brow fascicle without a tet at the coarsest face, ~17k tets), the
-    #: narrow fans of the mentalis and the incisivi (4 and 3 mm across) 5.
+    #: narrow fans of the mentalis and the incisivi (4 and 3 mm across) 5, the depressor
+    #: septi 1.
     fan_fibres_by_prefix: dict[str, int] = field(
         default_factory=lambda: {
             "corrugator": 3,
@@ -767,6 +779,7 @@ class IctOptions:
             "procerus": 3,
             "mentalis": 5,
             "incisivus": 5,
+            "depressor_septi": 1,
         }
     )
     #: Peak isometric stress of every template muscle × this.
