@@ -117,19 +117,23 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     # as one fascicle per fibre, each with tets, and last the intraoral pressure (no
     # tets: it pushes on the mouth's free surface).
     # Seven fibres across each fan, three across the brow's (its coarse mesh resolves
-    # no more), five across the narrow mentalis and incisivi, the small depressor septi
-    # one (named without a number).
+    # no more), five across the narrow mentalis and incisivi, one along the small
+    # depressor septi.
     def across(name: str) -> range:
         if name.startswith(("corrugator", "frontalis", "procerus")):
             return range(1, 4)
         if name.startswith(("mentalis", "incisivus")):
             return range(1, 6)
+        if name.startswith("depressor_septi"):
+            return range(1, 2)
         return range(1, 8)
 
+    # As for the template's muscles: a muscle of one fibre keeps its own name.
     def fascicles_of(name: str, side: str) -> list[str]:
-        if name == "depressor_septi":
+        numbers = across(name)
+        if len(numbers) == 1:
             return [f"{name}_{side}"]
-        return [f"{name}_{k}_{side}" for k in across(name)]
+        return [f"{name}_{k}_{side}" for k in numbers]
 
     fibre_muscles = [
         name
