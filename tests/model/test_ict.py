@@ -417,6 +417,52 @@ def test_fit_shape_explains_the_expression(
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_fit_shape_fits_several_targets_and_reports_the_bad_one(
+    imported: Path, ict_dir: Path, tmp_path: Path
+) -> None:
+    """Several targets in one run: each fitted (its picture in --png-dir), a shape that
+    moves no marker reported without a measure, a bad file failed with its reason and
+    the others kept; the exit code says one failed."""
+    bad = tmp_path / "bad.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    shapes = [
+        ict_dir / "mouthLowerDown_L.obj",
+        bad,
+        ict_dir / "generic_neutral_mesh.obj",
+    ]
+    result = subprocess.run(
+        [str(PHYSEME), "model", "fit-shape", str(imported), *map(str, shapes)]
+        + ["--png-dir", str(tmp_path / "fits"), "--output", "json"],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=800,
+    )
+    assert result.returncode == 1, result.stderr
+    report = json.loads(result.stdout)
+    fits = {Path(f["target"]).stem: f for f in report["fits"]}
+    assert list(fits) == ["mouthLowerDown_L", "generic_neutral_mesh"]
+    lowered = fits["mouthLowerDown_L"]
+    assert lowered["displacement_rms_mm"] > 0.5
+    assert lowered["explained"] == pytest.approx(
+        1 - lowered["rms_mm"] / lowered["displacement_rms_mm"]
+    )
+    assert lowered["explained"] > 0.5
+    # The neutral moves no marker: no measure (JSON null), not 0 or NaN.
+    still = fits["generic_neutral_mesh"]
+    assert still["displacement_rms_mm"] < 1e-6 and still["explained"] is None
+    assert still["rms_mm"] < 1e-3
+    assert [Path(f["target"]) for f in report["failed"]] == [bad]
+    assert "3 vertices" in report["failed"][0]["error"]
+    assert report["explained"]["mean"] == pytest.approx(lowered["explained"])
+    for stem in fits:
+        assert (tmp_path / "fits" / f"{stem}-fit.png").stat().st_size > 50_000
+        assert Path(fits[stem]["png"]) == tmp_path / "fits" / f"{stem}-fit.png"
+    assert not (tmp_path / "fits" / "bad-fit.png").exists()
+
+
 def test_fans_carry_as_many_fibres_as_asked() -> None:
     """A fan of more fibres spans the same width: its outer fibres are the three-fibre
     fan's outer ones and its middle one the middle; the others keep three."""
@@ -577,6 +623,24 @@ def test_bad_inputs_are_clear_errors(
         timeout=120,
     )
     assert refused.returncode == 2 and "--weight" in refused.stderr, refused.stderr
+    assert not (tmp_path / "no.png").exists()
+    # One --png cannot hold several pictures, nor --png-dir two of one name.
+    other = tmp_path / "other" / "jawOpen.obj"
+    for extra, says in (
+        (["--png", str(tmp_path / "no.png")], "--png-dir"),
+        ([str(other)], "two targets named jawOpen"),
+    ):
+        refused = subprocess.run(
+            [str(PHYSEME), "model", "fit-shape", str(imported)]
+            + [str(ict_dir / "jawOpen.obj"), str(ict_dir / "mouthPucker.obj"), *extra],
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=120,
+        )
+        # The message in one line, out of the box the CLI draws around it.
+        message = " ".join(refused.stderr.replace("│", " ").split())
+        assert refused.returncode == 2 and says in message, refused.stderr
     assert not (tmp_path / "no.png").exists()
 
 

@@ -16,9 +16,9 @@ from physeme.cli.common import (
     OutputFormat,
     StoreUrl,
     console,
-    err_console,
     open_store,
     print_json,
+    progress_bar,
 )
 
 app = typer.Typer(help="Inspect motion-capture takes (C3D, TRC, CSV) and generate speech captures.")
@@ -117,13 +117,6 @@ def generate_command(
     articulated as muscle activations with coarticulation, forward-simulated on MODEL,
     markers with rigid head motion, noise and occlusion gaps, written as real C3D files
     (+ WAV, transcript, TextGrid) with the ground truth kept in *.truth.npz."""
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeRemainingColumn,
-    )
 
     from physeme.capture.generated import CaptureOptions, generate_capture
 
@@ -140,13 +133,7 @@ def generate_command(
         noise_mm=noise_mm,
         seed=seed,
     )
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=err_console,
-    ) as bar:
+    with progress_bar() as bar:
         task = bar.add_task("simulating", total=None)
 
         def report(name: str, done: int, total: int) -> None:

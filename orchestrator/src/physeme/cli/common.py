@@ -11,6 +11,7 @@ import typer
 from rich.console import Console
 
 if TYPE_CHECKING:
+    from rich.progress import Progress
     from sqlalchemy import Engine
 
 console = Console()
@@ -22,6 +23,28 @@ class OutputFormat(str, enum.Enum):
 
     table = "table"
     json = "json"
+
+
+def progress_bar() -> Progress:
+    """The bar a long command draws on stderr: the task's description, the bar, how
+    many of how many, the time it has taken and the time left."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=err_console,
+    )
 
 
 def print_json(data: Any) -> None:

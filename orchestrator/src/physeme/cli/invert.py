@@ -7,10 +7,9 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from physeme.api.schemas import JacobianPolicy
-from physeme.cli.common import OutputFormat, console, err_console, print_json
+from physeme.cli.common import OutputFormat, console, print_json, progress_bar
 
 app = typer.Typer(help="Solve a capture for muscle activations and jaw pose on this machine.")
 
@@ -52,14 +51,8 @@ def invert_command(
     from physeme.jobs.tasks import inverse_settings
 
     destination = out or capture.with_suffix(".inverse")
-    with Progress(
-        TextColumn("inverting"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-        console=err_console,
-    ) as bar:
-        task = bar.add_task("frames", total=None)
+    with progress_bar() as bar:
+        task = bar.add_task("inverting", total=None)
         result = invert_capture(
             capture,
             model,

@@ -5,14 +5,23 @@ from __future__ import annotations
 import dataclasses
 import json
 import subprocess
+from collections.abc import Iterable, Sequence
+from contextlib import closing
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
 import typer
 from rich.table import Table
 
-from physeme.cli.common import OutputFormat, StoreUrl, console, open_store, print_json
+from physeme.cli.common import (
+    OutputFormat,
+    StoreUrl,
+    console,
+    open_store,
+    print_json,
+    progress_bar,
+)
 from physeme.errors import PhysemeError
 from physeme.model.bundle import muscle_tet_centroids_mm, read_bundle
 from physeme.model.generate import (
@@ -23,6 +32,9 @@ from physeme.model.generate import (
 from physeme.model.render import render_views
 from physeme.model.spec import REGIONS
 from physeme.settings import find_executable
+
+if TYPE_CHECKING:
+    from physeme.model.fit import FailedFit, ShapeFit
 
 app = typer.Typer(help="Make and inspect face models (anatomy specs and model bundles).")
 
@@ -255,16 +267,21 @@ def fit_shape_command(
     bundle: Annotated[
         Path, typer.Argument(help="A model bundle imported by `physeme model import-ict`.")
     ],
-    target: Annotated[
-        Path, typer.Argument(help="An ICT-topology OBJ (e.g. an ICT-FaceKit expression shape).")
+    targets: Annotated[
+        list[Path],
+        typer.Argument(
+            help="ICT-topology OBJs (e.g. ICT-FaceKit expression shapes), fitted one after "
+            "the other.",
+            metavar="TARGET",
+        ),
     ],
     add: Annotated[
         list[Path] | None,
         typer.Option(
             "--add",
             help="Another ICT shape whose displacement from the neutral (the folder's "
-            "generic_neutral_mesh.obj) is added to TARGET's, as a blendshape rig combines "
-            "them (repeatable): ICT's mouthClose is made to be used over jawOpen.",
+            "generic_neutral_mesh.obj) is added to each TARGET's, as a blendshape rig "
+            "combines them (repeatable): ICT's mouthClose is made to be used over jawOpen.",
         ),
     ] = None,
     weight: Annotated[
@@ -279,8 +296,12 @@ def fit_shape_command(
     ] = 1.0,
     png: Annotated[
         Path | None,
-        typer.Option(help="Where to write the picture (default: TARGET-fit.png here)."),
+        typer.Option(help="Where to write the picture of a single TARGET."),
     ] = None,
+    png_dir: Annotated[
+        Path,
+        typer.Option(help="Folder for the pictures, TARGET-fit.png each (without --png)."),
+    ] = Path("."),
     contact: Annotated[
         bool,
         typer.Option(
@@ -295,7 +316,7 @@ def fit_shape_command(
         OutputFormat.table
     ),
 ) -> None:
-    """Fit one static shape: muscle activations and jaw that best reproduce TARGET.
+    """Fit static shapes: the muscle activations and jaw that best reproduce each TARGET.
 
     The markers' targets are TARGET's vertices at the markers' ICT ids (already in the
     head frame); one inverse solve gives activations and jaw. Prints rms_mm (fit vs
@@ -305,31 +326,71 @@ def fit_shape_command(
     per-marker error. The fit is the equilibrium the inverse found; "from rest" is the
     one a forward solve from the neutral face reaches at the same activations (the
     flesh can have more than one).
+
+    With several TARGETs the model is loaded once and they are fitted in turn (a
+    progress bar on stderr); the table then has a row per shape and the mean, and the
+    JSON is {"fits": [...], "failed": [...], "explained": {mean, min, max}}. A TARGET
+    that cannot be fitted is reported and the others go on; the exit code is then 1.
     """
     from physeme.jobs.tasks import inverse_settings
-    from physeme.model.fit import DEFAULT_SETTINGS, fit_shape, largest_changes
+    from physeme.model.fit import fit_shapes
 
-    picture = png if png is not None else Path(f"{target.stem}-fit.png")
-    result = fit_shape(
+    if png is not None and len(targets) > 1:
+        raise typer.BadParameter(
+            f"--png names one picture and there are {len(targets)} targets: use --png-dir",
+            param_hint="--png",
+        )
+    stems = [t.stem for t in targets]
+    repeated = sorted({stem for stem in stems if stems.count(stem) > 1})
+    if png is None and repeated:
+        raise typer.BadParameter(
+            f"two targets named {repeated[0]}: their pictures would overwrite each other "
+            "in --png-dir",
+            param_hint="TARGET",
+        )
+
+    def picture(target: Path) -> Path:
+        return png if png is not None else png_dir / f"{target.stem}-fit.png"
+
+    fits = fit_shapes(
         bundle,
-        target,
-        png=picture,
+        targets,
+        png_for=picture,
         settings=inverse_settings({"contact": contact}),
         reply_timeout_s=timeout_s,
         added=add or (),
         weight=weight,
     )
+    with closing(fits):
+        if len(targets) == 1:
+            _print_one_fit(next(fits), output)
+        else:
+            _print_fits(bundle, targets, fits, add or (), weight, output)
+
+
+def _measure(explained: float) -> str:
+    """``explained`` for a table: "—" where the shape moves no marker (NaN)."""
+    return f"{explained:.3f}" if np.isfinite(explained) else "—"
+
+
+def _print_one_fit(result: ShapeFit | FailedFit, output: OutputFormat) -> None:
+    """fit-shape's output for one target (its failure raised as the error it was)."""
+    from physeme.model.fit import DEFAULT_SETTINGS, FailedFit, largest_changes
+
+    if isinstance(result, FailedFit):
+        raise result.error
     summary = result.summary()
     if output is OutputFormat.json:
         print_json(summary)
         return
     table = Table("quantity", "value")
     for key in ("rms_mm", "max_error_mm", "displacement_rms_mm", "explained"):
-        table.add_row(key, f"{summary[key]:.3f}")
+        value = summary[key]
+        table.add_row(key, "— (the shape moves no marker)" if value is None else f"{value:.3f}")
     # The flesh may settle elsewhere from rest at the same activations (fit.py).
     table.add_row(
         "from rest: rms_mm, explained",
-        f"{result.from_rest_rms_mm:.3f}, {result.from_rest_explained:.3f}",
+        f"{result.from_rest_rms_mm:.3f}, {_measure(result.from_rest_explained)}",
     )
     table.add_row("jaw opening (°)", f"{result.jaw_opening_deg:.2f}")
     left, right = result.jaw_slide_mm
@@ -341,12 +402,90 @@ def fit_shape_command(
         f"{result.status} ({result.lm_iterations} LM iterations{', the cap' if cap else ''})",
     )
     console.print(table)
-    active = largest_changes(result.activations)
-    console.print(
-        "activations: " + ", ".join(f"{k} {v:+.2f}" for k, v in active if abs(v) >= 0.005)
-        or "activations: none of magnitude 0.005 or more"
+    active = ", ".join(
+        f"{k} {v:+.2f}" for k, v in largest_changes(result.activations) if abs(v) >= 0.005
     )
-    console.print(f"picture: {picture}")
+    console.print(f"activations: {active or 'none of magnitude 0.005 or more'}")
+    console.print(f"picture: {result.png}")
+
+
+def _print_fits(
+    bundle: Path,
+    targets: list[Path],
+    fits: Iterable[ShapeFit | FailedFit],
+    added: Sequence[Path],
+    weight: float,
+    output: OutputFormat,
+) -> None:
+    """fit-shape's output for several targets: a progress bar while they are fitted,
+    then the table (or JSON) of all; exit code 1 if any failed."""
+    from physeme.model.fit import FailedFit
+
+    done: list[ShapeFit] = []
+    failed: list[FailedFit] = []
+    with progress_bar() as bar:
+        task = bar.add_task(f"fitting {targets[0].name}", total=len(targets))
+        for k, result in enumerate(fits):
+            if isinstance(result, FailedFit):
+                failed.append(result)
+            else:
+                done.append(result)
+            following = f"fitting {targets[k + 1].name}" if k + 1 < len(targets) else "fitted"
+            bar.update(task, advance=1, description=following)
+    explained = [f.explained for f in done if np.isfinite(f.explained)]
+    spread = (
+        {
+            "mean": float(np.mean(explained)),
+            "min": float(np.min(explained)),
+            "max": float(np.max(explained)),
+        }
+        if explained
+        else None
+    )
+    if output is OutputFormat.json:
+        print_json(
+            {
+                "model": str(bundle),
+                "added": [str(p) for p in added],
+                "weight": weight,
+                "fits": [f.summary() for f in done],
+                "failed": [f.summary() for f in failed],
+                "explained": spread,
+            }
+        )
+    else:
+        from rich import box
+
+        table = Table(
+            "shape", "explained", "rms mm", "moved mm", "jaw °", "LM", "s",
+            title=f"fits with {bundle}"
+            + (f" (+ {', '.join(p.name for p in added)})" if added else "")
+            + (f" at weight {weight:g}" if weight != 1.0 else ""),
+            box=box.SIMPLE_HEAD,
+        )  # fmt: skip
+        for column in table.columns:
+            column.no_wrap = True
+        for f in done:
+            # The LM iterations, and the solver's status where it did not converge.
+            steps = str(f.lm_iterations) + ("" if f.status == "converged" else f" {f.status}")
+            table.add_row(
+                f.target.stem, _measure(f.explained), f"{f.rms_mm:.3f}",
+                f"{f.displacement_rms_mm:.3f}", f"{f.jaw_opening_deg:.1f}", steps,
+                f"{f.seconds:.0f}",
+            )  # fmt: skip
+        if spread is not None:
+            table.add_section()
+            table.add_row(f"mean of {len(explained)}", f"{spread['mean']:.3f}")
+            table.add_row("min", f"{spread['min']:.3f}")
+        console.print(table)
+        if len(explained) < len(done):
+            console.print("—: the shape moves no marker (left out of the mean)")
+        for failure in failed:
+            console.print(f"[red]failed[/red] {failure.target}: {failure.error}")
+        if done:
+            console.print(f"pictures: {', '.join(str(f.png) for f in done)}")
+    if failed:
+        raise typer.Exit(1)
 
 
 @app.command("response")
@@ -391,9 +530,6 @@ def response_command(
     close to the first: a change to the model that does not raise it will not raise
     the fits.
     """
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
-
-    from physeme.cli.common import err_console
     from physeme.model.fit import combined_target_mm, target_markers_mm
     from physeme.model.response import JAW_PARAMETERS, actuator_responses, explained
 
@@ -402,10 +538,8 @@ def response_command(
         (path, target_markers_mm(model, combined_target_mm(path, add or (), weight), path))
         for path in targets
     ]
-    with Progress(
-        TextColumn("actuator responses"), BarColumn(), MofNCompleteColumn(), console=err_console
-    ) as bar:
-        task = bar.add_task("responses", total=None)
+    with progress_bar() as bar:
+        task = bar.add_task("actuator responses", total=None)
         responses = actuator_responses(
             bundle,
             amplitude,

@@ -28,14 +28,17 @@ Reported:
   reaches at the fitted activations and jaw;
 * the activations, the jaw, the solver's status and iterations;
 
-and a PNG: the target, the fit, and the per-marker error.
+and a PNG: the target, the fit, and the per-marker error. :func:`fit_shapes` fits
+several targets in turn with one worker, a target that cannot be fitted reported
+(:class:`FailedFit`) while the others go on.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Generator, Sequence
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -105,9 +108,22 @@ def _rms_mm(a: FloatArray, b: FloatArray) -> float:
     return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1))))
 
 
+#: A target whose markers move less than this RMS (mm) from the neutral moves none:
+#: the neutral mesh read back differs from the model's markers by ~1e-14 mm of
+#: rounding, and 1 − rms/displacement of that is noise, not a measure.
+STILL_RMS_MM = 1e-9
+
+
 def _explained(rms_mm: float, displacement_rms_mm: float) -> float:
     """1 − rms / displacement (NaN for a shape that moves no marker)."""
-    return 1.0 - rms_mm / displacement_rms_mm if displacement_rms_mm > 0 else float("nan")
+    if displacement_rms_mm <= STILL_RMS_MM:
+        return float("nan")
+    return 1.0 - rms_mm / displacement_rms_mm
+
+
+def _finite_or_none(value: float) -> float | None:
+    """JSON has no NaN: a measure that does not exist is null."""
+    return value if math.isfinite(value) else None
 
 
 @dataclass(frozen=True)
@@ -157,13 +173,13 @@ class ShapeFit:
             "rms_mm": self.rms_mm,
             "max_error_mm": self.max_error_mm,
             "displacement_rms_mm": self.displacement_rms_mm,
-            "explained": self.explained,
+            "explained": _finite_or_none(self.explained),
             "status": self.status,
             "lm_iterations": self.lm_iterations,
             "inverse_rms_mm": self.inverse_rms_mm,
             "from_rest": {
                 "rms_mm": self.from_rest_rms_mm,
-                "explained": self.from_rest_explained,
+                "explained": _finite_or_none(self.from_rest_explained),
             },
             "jaw": {
                 "opening_deg": self.jaw_opening_deg,
@@ -386,34 +402,134 @@ def fit_shape(
     Raises:
         PhysemeError: unreadable model or target, not an ICT model, a failed solve.
     """
-    started = time.perf_counter()
+    fits = fit_shapes(
+        bundle, [target], lambda _: png, settings, worker_settings, stages, reply_timeout_s,
+        added, weight,
+    )  # fmt: skip
+    with closing(fits):
+        result = next(fits)
+    if isinstance(result, FailedFit):
+        raise result.error
+    return result
+
+
+@dataclass(frozen=True)
+class FailedFit:
+    """A target :func:`fit_shapes` could not fit, and why."""
+
+    target: Path
+    error: PhysemeError
+    seconds: float
+
+    def summary(self) -> dict[str, Any]:
+        """The failure, JSON-ready."""
+        return {"target": str(self.target), "error": str(self.error), "seconds": self.seconds}
+
+
+def fit_shapes(
+    bundle: Path,
+    targets: Sequence[Path],
+    png_for: Callable[[Path], Path | None] = lambda _: None,
+    settings: dict[str, Any] | None = None,
+    worker_settings: WorkerSettings | None = None,
+    stages: tuple[float, ...] = DEFAULT_STAGES,
+    reply_timeout_s: float = 600.0,
+    added: Sequence[Path] = (),
+    weight: float = 1.0,
+) -> Generator[ShapeFit | FailedFit, None, None]:
+    """Fits each of ``targets`` in turn as :func:`fit_shape` does (the same ``added``
+    shapes and ``weight`` for every one; ``png_for(target)``: its picture's path),
+    with one worker that loads the model once, and yields each result as it is done.
+
+    A target that cannot be fitted (unreadable, not ICT topology, a solve that fails
+    or a worker that dies: the next target gets a fresh one) is yielded as a
+    :class:`FailedFit` with the error, and the next one goes on: one bad shape does
+    not lose the others' fits.
+
+    Raises:
+        PhysemeError: the model is unreadable, or the stages are invalid (nothing can
+            be fitted).
+    """
     _check_stages(stages)
     model = read_bundle(bundle)
-    target_vertices = combined_target_mm(target, added, weight)
-    target_mm = target_markers_mm(model, target_vertices, target)
-    neutral_mm = model.marker_positions_m() * 1e3
-    options = {**DEFAULT_SETTINGS, **(settings or {})}
     worker = ModelWorker(worker_settings)
     try:
-        worker.ensure_model(str(model.path))
-        row, state = _solve(worker, model, target_mm, options, neutral_mm, stages, reply_timeout_s)
-        activations = np.asarray(row.activations, dtype=np.float64)
-        jaw = np.asarray(row.jaw, dtype=np.float64)
-        contact = options.get("contact")
-        rest_mm, rest_nodes_mm = _forward(worker, activations, jaw, reply_timeout_s, contact)
-        if state is not None and state.positions:
-            fit_mm, nodes_mm = _forward_ramp(
-                worker, activations, jaw, 1, reply_timeout_s, contact, warm_start=state
-            )
-        else:
-            fit_mm, nodes_mm = rest_mm, rest_nodes_mm
+        for target in targets:
+            started = time.perf_counter()
+            try:
+                read = _read_target(model, target, added, weight)
+            except PhysemeError as error:
+                yield FailedFit(target, error, time.perf_counter() - started)
+                continue
+            try:
+                yield _fit_loaded(
+                    worker,
+                    model,
+                    read,
+                    png_for(target),
+                    settings,
+                    stages,
+                    reply_timeout_s,
+                )
+            except PhysemeError as error:
+                worker.close()  # A fresh worker for the next target, whatever this left.
+                worker = ModelWorker(worker_settings)
+                yield FailedFit(target, error, time.perf_counter() - started)
     finally:
         worker.close()
+
+
+@dataclass(frozen=True)
+class _Target:
+    """A target read off its mesh (mm): the combination and its markers."""
+
+    path: Path
+    added: tuple[Path, ...]
+    weight: float
+    vertices_mm: FloatArray
+    markers_mm: FloatArray
+
+
+def _read_target(model: ModelBundle, target: Path, added: Sequence[Path], weight: float) -> _Target:
+    """``target`` with ``added`` at ``weight`` (:func:`combined_target_mm`), and the
+    model's markers' targets on it (:func:`target_markers_mm`)."""
+    vertices = combined_target_mm(target, added, weight)
+    markers = target_markers_mm(model, vertices, target)
+    return _Target(target, tuple(added), weight, vertices, markers)
+
+
+def _fit_loaded(
+    worker: ModelWorker,
+    model: ModelBundle,
+    target: _Target,
+    png: Path | None,
+    settings: dict[str, Any] | None,
+    stages: tuple[float, ...],
+    reply_timeout_s: float,
+) -> ShapeFit:
+    """:func:`fit_shape` of a target read, with ``worker`` (the model loaded if it is
+    not yet)."""
+    started = time.perf_counter()
+    target_mm = target.markers_mm
+    neutral_mm = model.marker_positions_m() * 1e3
+    options = {**DEFAULT_SETTINGS, **(settings or {})}
+    worker.ensure_model(str(model.path))
+    row, state = _solve(worker, model, target_mm, options, neutral_mm, stages, reply_timeout_s)
+    activations = np.asarray(row.activations, dtype=np.float64)
+    jaw = np.asarray(row.jaw, dtype=np.float64)
+    contact = options.get("contact")
+    rest_mm, rest_nodes_mm = _forward(worker, activations, jaw, reply_timeout_s, contact)
+    if state is not None and state.positions:
+        fit_mm, nodes_mm = _forward_ramp(
+            worker, activations, jaw, 1, reply_timeout_s, contact, warm_start=state
+        )
+    else:
+        fit_mm, nodes_mm = rest_mm, rest_nodes_mm
     error = np.linalg.norm(fit_mm - target_mm, axis=1)
     rms = _rms_mm(fit_mm, target_mm)
     displacement_rms = _rms_mm(target_mm, neutral_mm)
     result = ShapeFit(
-        target=target,
+        target=target.path,
         model=model.path,
         rms_mm=rms,
         max_error_mm=float(error.max()),
@@ -433,9 +549,9 @@ def fit_shape(
         fit_markers_mm=fit_mm,
         neutral_markers_mm=neutral_mm,
         fit_nodes_mm=nodes_mm,
-        target_vertices_mm=target_vertices,
-        added=tuple(added),
-        weight=weight,
+        target_vertices_mm=target.vertices_mm,
+        added=target.added,
+        weight=target.weight,
     )
     if png is not None:
         render_fit(png, model, result)
