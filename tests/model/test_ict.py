@@ -32,8 +32,9 @@ from physeme.model.ict import (
     marker_vertex_ids,
     read_obj,
     read_obj_vertices,
+    split_along,
 )
-from physeme.model.spec import REGIONS, AnatomySpec
+from physeme.model.spec import REGIONS, AnatomySpec, Muscle
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker import WorkerProcess
 
@@ -46,11 +47,11 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.45]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.46]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
     "3 mm above its rest (jawOpen drops it 35 mm) while the chin drops 22 mm, and the fit "
-    "trades one for the other, the jaw opened 9° [0.52]; the same at --weight 0.5 [0.63], "
-    "at 0.3 (lips sealed over a jaw opened 6°) [0.71]",
+    "trades one for the other, the jaw opened 8.5° [0.53]; the same at --weight 0.5 [0.63], "
+    "at 0.3 (lips sealed over a jaw opened 6°) [0.72]",
 }
 
 
@@ -135,18 +136,27 @@ def test_import_writes_a_valid_model_on_ict_vertices(
             return [f"{name}_{side}"]
         return [f"{name}_{k}_{side}" for k in numbers]
 
-    fibre_muscles = [
-        name
-        for m in template_muscles()
-        for name in (
-            [m.name]
-            if len(m.fibers) == 1
-            else [fascicle_name(m.name, m.side, k) for k in across(m.name)]
-        )
-    ] + [
+    # The sphincters' segments, of one fibre each, in parts along them: the
+    # orbicularis oris' in three, the orbicularis oculi's ring in two.
+    def along(name: str) -> range:
+        if name.startswith("orbicularis_oris"):
+            return range(1, 4)
+        if name.startswith("orbicularis_oculi"):
+            return range(1, 3)
+        return range(1, 2)
+
+    def parts_of(m: Muscle) -> list[str]:
+        numbers = along(m.name) if len(m.fibers) == 1 else across(m.name)
+        if len(numbers) == 1:
+            return [m.name]
+        return [fascicle_name(m.name, m.side, k) for k in numbers]
+
+    fibre_muscles = [name for m in template_muscles() for name in parts_of(m)] + [
         name for ict in ICT_MUSCLES for side in "lr" for name in fascicles_of(ict, side)
     ]
-    assert len(fibre_muscles) == 253
+    assert len(fibre_muscles) == 271
+    assert "orbicularis_oris_marginal_upper_3_l" in fibre_muscles
+    assert "orbicularis_oculi_2_r" in fibre_muscles
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
         model.tet_muscle[model.tet_muscle >= 0], minlength=len(model.muscle_names)
@@ -162,7 +172,9 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     # relax below its tone, down to −tone, and contract up to 1 − tone.
     options = IctOptions()
     lips = [n.startswith(("orbicularis_oris", "incisivus")) for n in fibre_muscles]
-    assert sum(lips) == 8 + 4 * 5  # the orbicularis' segments, the incisivi's fascicles
+    assert (
+        sum(lips) == 8 * 3 + 4 * 5
+    )  # the orbicularis' segments' parts, the incisivi's
     tones = np.where(
         lips, options.rest_tone_by_prefix["orbicularis_oris"], options.rest_tone
     )
@@ -256,6 +268,25 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     assert loaded.tets == len(model.tets) and loaded.markers == len(model.marker_names)
 
 
+def _moved_markers_mm(bundle: Path, activations: np.ndarray) -> np.ndarray:
+    """The markers' displacements (M × 3, mm) from rest at the equilibrium of
+    ``activations`` (jaw closed), solved by the worker from the rest state."""
+    request = pb.Forward(
+        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=[0.0, 0.0, 0.0])]
+    )
+    with WorkerProcess() as worker:
+        worker.request(pb.LoadModel(path=str(bundle)))
+        replies = list(
+            worker.stream(request, is_last=lambda r: r.HasField("forward_done"))
+        )
+    assert not replies[-1].forward_done.failed_frames
+    solved = np.frombuffer(
+        replies[0].forward_frame.marker_positions, dtype="<f8"
+    ).reshape(-1, 3)
+    moved: np.ndarray = (solved - read_bundle(bundle).marker_positions_m()) * 1e3
+    return moved
+
+
 def test_intraoral_pressure_puffs_the_cheeks_and_lips(
     imported: Path, ict_dir: Path
 ) -> None:
@@ -266,20 +297,8 @@ def test_intraoral_pressure_puffs_the_cheeks_and_lips(
     activations = np.zeros(len(model.muscle_names))
     for name in INTRAORAL_PRESSURES:
         activations[model.muscle_names.index(name)] = 1.0
-    request = pb.Forward(
-        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=[0.0, 0.0, 0.0])]
-    )
-    with WorkerProcess() as worker:
-        worker.request(pb.LoadModel(path=str(imported)))
-        replies = list(
-            worker.stream(request, is_last=lambda r: r.HasField("forward_done"))
-        )
-    assert not replies[-1].forward_done.failed_frames
-    fitted = np.frombuffer(
-        replies[0].forward_frame.marker_positions, dtype="<f8"
-    ).reshape(-1, 3)
+    moved_mm = _moved_markers_mm(imported, activations)
     rest_mm = model.marker_positions_m() * 1e3
-    moved_mm = fitted * 1e3 - rest_mm
     stomion = read_obj_vertices(ict_dir / "generic_neutral_mesh.obj")[
         LANDMARK_VERTICES[62]
     ]
@@ -298,6 +317,46 @@ def test_intraoral_pressure_puffs_the_cheeks_and_lips(
     assert np.abs(moved_mm[forehead]).max() < 0.2 * min(puffs), puffs
 
 
+def test_the_orbicularis_oculi_closes_the_lids_apart(imported: Path) -> None:
+    """The orbicularis oculi's upper part (orbicularis_oculi_1_l, over the upper lid)
+    lowers the upper lid's margin as in a blink and does not lift the lower lid; its
+    lower part (_2_l) lifts the lower lid's margin as in a squint and leaves the upper
+    lid; neither moves the other eye."""
+    model = read_bundle(imported)
+    rest_mm = model.marker_positions_m() * 1e3
+
+    def markers_at(landmarks: slice) -> list[int]:
+        """The markers on these Multi-PIE landmarks' vertices (those that carry one)."""
+        names = [marker_name(v) for v in LANDMARK_VERTICES[landmarks]]
+        return [model.marker_names.index(n) for n in names if n in model.marker_names]
+
+    upper_lid, lower_lid = markers_at(slice(43, 45)), markers_at(slice(46, 48))
+    assert upper_lid and lower_lid, "no marker on the left eye's lid margins"
+    eye_y = rest_mm[upper_lid + lower_lid, 1].mean()
+    other_eye = (rest_mm[:, 0] < -10.0) & (np.abs(rest_mm[:, 1] - eye_y) < 15.0)
+    assert other_eye.sum() >= 4
+
+    def rise_mm(part: str) -> tuple[float, float, float]:
+        """(upper lid's, lower lid's rise; the other eye's largest motion) at the part's
+        full activation."""
+        activations = np.zeros(len(model.muscle_names))
+        k = model.muscle_names.index(part)
+        activations[k] = model.activation_upper[k]
+        moved = _moved_markers_mm(imported, activations)
+        return (
+            float(moved[upper_lid, 1].mean()),
+            float(moved[lower_lid, 1].mean()),
+            float(np.linalg.norm(moved[other_eye], axis=1).max()),
+        )
+
+    upper, lower, other = rise_mm("orbicularis_oculi_1_l")
+    assert upper < -3.0 and lower < 0.5, (upper, lower)
+    assert other < 0.3, other
+    upper, lower, other = rise_mm("orbicularis_oculi_2_l")
+    assert lower > 2.5 and abs(upper) < 0.3 * lower, (upper, lower)
+    assert other < 0.3, other
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
 def test_fit_recovers_a_shape_the_model_made(
@@ -309,7 +368,9 @@ def test_fit_recovers_a_shape_the_model_made(
     model = read_bundle(imported)
     activations = np.zeros(len(model.muscle_names))
     activations[model.muscle_names.index("zygomaticus_major_3_l")] = 0.6
-    activations[model.muscle_names.index("orbicularis_oris_peripheral_lower_r")] = 0.4
+    for part in (1, 2, 3):  # The whole segment of the orbicularis.
+        name = f"orbicularis_oris_peripheral_lower_{part}_r"
+        activations[model.muscle_names.index(name)] = 0.4
     relaxed = model.muscle_names.index("depressor_anguli_oris_3_l")
     activations[relaxed] = 0.5 * model.activation_lower[relaxed]
     jaw = np.array([np.radians(6.0), 0.0, 0.0])
@@ -413,7 +474,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 253 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 271 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 
@@ -461,6 +522,40 @@ def test_fit_shape_fits_several_targets_and_reports_the_bad_one(
         assert (tmp_path / "fits" / f"{stem}-fit.png").stat().st_size > 50_000
         assert Path(fits[stem]["png"]) == tmp_path / "fits" / f"{stem}-fit.png"
     assert not (tmp_path / "fits" / "bad-fit.png").exists()
+
+
+def test_split_along_cuts_a_fibre_into_consecutive_parts() -> None:
+    fibre = [(float(x), 0.5 * x, 3.0) for x in np.linspace(0.0, 22.0, 12)]
+    segment = Muscle(
+        name="orbicularis_oris_marginal_upper_l",
+        side="left",
+        radius_mm=2.5,
+        fibers=[fibre],
+    )
+    parts = split_along(segment, 3)
+    assert [m.name for m in parts] == [
+        f"orbicularis_oris_marginal_upper_{k}_l" for k in (1, 2, 3)
+    ]
+    pieces = [np.array(m.fibers[0]) for m in parts]
+    length = np.hypot(22.0, 11.0)
+    for k, piece in enumerate(pieces):
+        # Equal lengths along the fibre, on it, each from where the one before ends.
+        assert np.linalg.norm(np.diff(piece, axis=0), axis=1).sum() == pytest.approx(
+            length / 3
+        )
+        np.testing.assert_allclose(piece[:, 1], 0.5 * piece[:, 0], atol=1e-12)
+        if k:
+            np.testing.assert_allclose(piece[0], pieces[k - 1][-1], atol=1e-12)
+    np.testing.assert_allclose(pieces[0][0], fibre[0])
+    np.testing.assert_allclose(pieces[-1][-1], fibre[-1])
+    assert all(
+        (m.side, m.radius_mm, m.sigma_max_pa) == ("left", 2.5, segment.sigma_max_pa)
+        for m in parts
+    )
+    assert split_along(segment, 1) == [segment]
+    fan = segment.model_copy(update={"fibers": [fibre, fibre]})
+    with pytest.raises(IctError, match="only a muscle of one fibre"):
+        split_along(fan, 2)
 
 
 def test_fans_carry_as_many_fibres_as_asked() -> None:

@@ -45,7 +45,8 @@ writes an anatomy spec (:mod:`physeme.model.spec`) of its face:
   cheek's SMAS lift, the risorius' lateral slips, the nasolabial fold's dermal
   insertions and the depressor septi), placed the same way; each fan
   (seven fibres, the brow's three: ``IctOptions.fan_fibres``) driven fibre by fibre, as
-  fascicles (:func:`fascicles`, ``IctOptions.fascicles``);
+  fascicles (:func:`fascicles`, ``IctOptions.fascicles``), and the sphincters' segments
+  in parts along them (:func:`split_along`, ``IctOptions.parts_along_by_prefix``);
 * **markers** on skin vertices ~8 mm apart over the face, named ``ict_<vertex id>``
   (:func:`marker_vertex_ids` reads the ids back), so a marker target can be read off
   any ICT-topology mesh (:func:`read_obj_vertices`).
@@ -286,6 +287,33 @@ def fascicles(muscle_set: Sequence[Muscle]) -> list[Muscle]:
             )
             for k, fibre in enumerate(fibres, start=1)
         ]
+    return out
+
+
+def split_along(muscle: Muscle, parts: int) -> list[Muscle]:
+    """A muscle of one fibre as ``parts`` consecutive fascicles along it (equal arc
+    lengths; :func:`fascicle_name`, numbered from the fibre's start): a sphincter's
+    segment is not one motor unit either, and its medial and lateral parts act apart."""
+    if parts <= 1:
+        return [muscle]
+    if len(muscle.fibers) != 1:
+        raise IctError(f"{muscle.name}: only a muscle of one fibre splits along it")
+    points = np.array(muscle.fibers[0], dtype=np.float64)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    cuts = np.linspace(0.0, arc[-1], parts + 1)
+    out = []
+    for k in range(parts):
+        inner = (arc > cuts[k]) & (arc < cuts[k + 1])
+        at = np.concatenate([[cuts[k]], arc[inner], [cuts[k + 1]]])
+        piece = np.column_stack([np.interp(at, arc, points[:, j]) for j in range(3)])
+        out.append(
+            muscle.model_copy(
+                update={
+                    "name": fascicle_name(muscle.name, muscle.side, k + 1),
+                    "fibers": [[tuple(map(float, q)) for q in piece]],
+                }
+            )
+        )
     return out
 
 
@@ -781,6 +809,24 @@ class IctOptions:
             "incisivus": 5,
             "depressor_septi": 1,
         }
+    )
+    #: Muscles of one fibre whose name starts with a key (the first matching key
+    #: counts) driven as this many fascicles along the fibre (:func:`split_along`,
+    #: numbered from the fibre's start): each segment of the orbicularis oris in three
+    #: (medial, middle, lateral: the lip is not one motor unit, and a shape of one side
+    #: presses or rolls one part of a lip), the orbicularis oculi's ring in two (from
+    #: the lateral canthus: _1 over the upper lid, which lowers it as in a blink, _2
+    #: under the lower, which lifts it and the cheek below as in a squint; one ring
+    #: closed both lids at once and bulged them forward). Measured at 27k tets (fit-shape
+    #: of the ten shapes, jawOpen, mouthPucker, mouthSmile_L, mouthStretch_L |
+    #: cheekPuff_L, mouthFrown_L, mouthLowerDown_L, mouthPress_L, mouthUpperUp_L,
+    #: jawLeft): unsplit 0.935 0.873 0.856 0.825 | 0.872 0.887 0.846 0.781 0.814 0.915,
+    #: mean 0.860 (the six after the bar 0.853); the orbicularis oris in two 0.930
+    #: 0.887 0.846 0.840 | 0.883 0.895 0.853 0.800 0.825 0.899, 0.866 (0.859); in three
+    #: with the oculi in two (the default) 0.930 0.883 0.846 0.831 | 0.885 0.890 0.859
+    #: 0.822 0.817 0.918, 0.868 (0.865).
+    parts_along_by_prefix: dict[str, int] = field(
+        default_factory=lambda: {"orbicularis_oris": 3, "orbicularis_oculi": 2}
     )
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
@@ -1370,7 +1416,13 @@ def build_ict_face(ict_dir: Path, out: Path, options: IctOptions | None = None) 
         return next((v for prefix, v in table.items() if name.startswith(prefix)), default)
 
     def driven_muscles(fibred: list[Muscle]) -> list[Muscle]:
-        return fascicles(fibred) if options.fascicles else fibred
+        if not options.fascicles:
+            return fibred
+        return [
+            part
+            for m in fascicles(fibred)
+            for part in split_along(m, int(by_prefix(m.name, options.parts_along_by_prefix, 1)))
+        ]
 
     def fan_fibres(name: str) -> int:
         cap = by_prefix(name, options.fan_fibres_by_prefix, options.fan_fibres)
