@@ -4,6 +4,7 @@ real expression shapes (`../shared/data/ict-facekit`)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from collections import Counter
@@ -737,6 +738,28 @@ def test_bad_inputs_are_clear_errors(
         message = " ".join(refused.stderr.replace("│", " ").split())
         assert refused.returncode == 2 and says in message, refused.stderr
     assert not (tmp_path / "no.png").exists()
+    # For people: a line on stderr as each shape is done, then the table and the
+    # failures on stdout; a file name with brackets (markup to the terminal) intact.
+    odd = tmp_path / "[odd].obj"
+    odd.write_text(small.read_text())
+    neutral = ict_dir / "generic_neutral_mesh.obj"
+    shown = subprocess.run(
+        [str(PHYSEME), "model", "fit-shape", str(imported), str(neutral), str(odd)]
+        + ["--png-dir", str(tmp_path / "table")],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=300,
+        env={**os.environ, "COLUMNS": "200"},
+    )
+    assert shown.returncode == 1, shown.stderr
+    assert "generic_neutral_mesh: explained —" in shown.stderr
+    assert "[odd]: failed" in shown.stderr and "3 vertices" in shown.stderr
+    rows = [line.split() for line in shown.stdout.splitlines()]
+    assert ["generic_neutral_mesh", "—"] in [row[:2] for row in rows], shown.stdout
+    assert "—: the shape moves no marker" in shown.stdout
+    assert f"failed {odd}: {odd}: 3 vertices" in shown.stdout
+    assert (tmp_path / "table" / "generic_neutral_mesh-fit.png").is_file()
 
 
 def test_a_fit_must_end_at_its_target(imported: Path, ict_dir: Path) -> None:

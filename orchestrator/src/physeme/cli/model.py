@@ -417,8 +417,11 @@ def _print_fits(
     weight: float,
     output: OutputFormat,
 ) -> None:
-    """fit-shape's output for several targets: a progress bar while they are fitted,
-    then the table (or JSON) of all; exit code 1 if any failed."""
+    """fit-shape's output for several targets: a progress bar while they are fitted
+    (and a line on stderr as each is done: a batch runs for many minutes), then the
+    table (or JSON) of all; exit code 1 if any failed."""
+    from rich.markup import escape
+
     from physeme.model.fit import FailedFit
 
     done: list[ShapeFit] = []
@@ -428,8 +431,16 @@ def _print_fits(
         for k, result in enumerate(fits):
             if isinstance(result, FailedFit):
                 failed.append(result)
+                bar.console.print(
+                    f"{escape(result.target.stem)}: [red]failed[/red] ({escape(str(result.error))})"
+                )
             else:
                 done.append(result)
+                bar.console.print(
+                    f"{result.target.stem}: explained {_measure(result.explained)} "
+                    f"(rms {result.rms_mm:.3f} mm of {result.displacement_rms_mm:.3f} mm "
+                    f"moved, {result.seconds:.0f} s)"
+                )
             following = f"fitting {targets[k + 1].name}" if k + 1 < len(targets) else "fitted"
             bar.update(task, advance=1, description=following)
     explained = [f.explained for f in done if np.isfinite(f.explained)]
@@ -454,38 +465,56 @@ def _print_fits(
             }
         )
     else:
-        from rich import box
-
-        table = Table(
-            "shape", "explained", "rms mm", "moved mm", "jaw °", "LM", "s",
-            title=f"fits with {bundle}"
-            + (f" (+ {', '.join(p.name for p in added)})" if added else "")
-            + (f" at weight {weight:g}" if weight != 1.0 else ""),
-            box=box.SIMPLE_HEAD,
-        )  # fmt: skip
-        for column in table.columns:
-            column.no_wrap = True
-        for f in done:
-            # The LM iterations, and the solver's status where it did not converge.
-            steps = str(f.lm_iterations) + ("" if f.status == "converged" else f" {f.status}")
-            table.add_row(
-                f.target.stem, _measure(f.explained), f"{f.rms_mm:.3f}",
-                f"{f.displacement_rms_mm:.3f}", f"{f.jaw_opening_deg:.1f}", steps,
-                f"{f.seconds:.0f}",
-            )  # fmt: skip
-        if spread is not None:
-            table.add_section()
-            table.add_row(f"mean of {len(explained)}", f"{spread['mean']:.3f}")
-            table.add_row("min", f"{spread['min']:.3f}")
-        console.print(table)
-        if len(explained) < len(done):
-            console.print("—: the shape moves no marker (left out of the mean)")
+        _print_fits_table(bundle, done, added, weight, spread)
         for failure in failed:
-            console.print(f"[red]failed[/red] {failure.target}: {failure.error}")
-        if done:
-            console.print(f"pictures: {', '.join(str(f.png) for f in done)}")
+            console.print(
+                f"[red]failed[/red] {escape(str(failure.target))}: {escape(str(failure.error))}"
+            )
     if failed:
         raise typer.Exit(1)
+
+
+def _print_fits_table(
+    bundle: Path,
+    done: list[ShapeFit],
+    added: Sequence[Path],
+    weight: float,
+    spread: dict[str, float] | None,
+) -> None:
+    """The table of several fits: a row per shape, the mean and the minimum."""
+    from rich import box
+    from rich.markup import escape
+
+    if not done:
+        return
+    table = Table(
+        "shape", "explained", "rms mm", "moved mm", "jaw °", "LM", "s",
+        title=escape(
+            f"fits with {bundle}"
+            + (f" (+ {', '.join(p.name for p in added)})" if added else "")
+            + (f" at weight {weight:g}" if weight != 1.0 else "")
+        ),
+        box=box.SIMPLE_HEAD,
+    )  # fmt: skip
+    for column in table.columns:
+        column.no_wrap = True
+    for f in done:
+        # The LM iterations, and the solver's status where it did not converge.
+        steps = str(f.lm_iterations) + ("" if f.status == "converged" else f" {f.status}")
+        table.add_row(
+            escape(f.target.stem), _measure(f.explained), f"{f.rms_mm:.3f}",
+            f"{f.displacement_rms_mm:.3f}", f"{f.jaw_opening_deg:.1f}", steps,
+            f"{f.seconds:.0f}",
+        )  # fmt: skip
+    measured = [f for f in done if np.isfinite(f.explained)]
+    if spread is not None:
+        table.add_section()
+        table.add_row(f"mean of {len(measured)}", f"{spread['mean']:.3f}")
+        table.add_row("min", f"{spread['min']:.3f}")
+    console.print(table)
+    if len(measured) < len(done):
+        console.print("—: the shape moves no marker (left out of the mean)")
+    console.print(escape(f"pictures: {', '.join(str(f.png) for f in done)}"))
 
 
 @app.command("response")
