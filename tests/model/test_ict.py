@@ -38,6 +38,7 @@ from physeme.model.ict import (
 from physeme.model.spec import REGIONS, AnatomySpec, Muscle
 from physeme.v1 import worker_pb2 as pb
 from physeme.worker import WorkerProcess
+from physeme.worker.forward import build_forward_request, run_forward
 
 PHYSEME = Path(sys.executable).parent / "physeme"
 #: The expression shapes the issue names; each must be explained to at least 0.7.
@@ -131,11 +132,10 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         return range(1, 8)
 
     # As for the template's muscles: a muscle of one fibre keeps its own name.
-    def fascicles_of(name: str, side: str) -> list[str]:
-        numbers = across(name)
+    def fascicles_of(name: str, side: str, numbers: range) -> list[str]:
         if len(numbers) == 1:
-            return [f"{name}_{side}"]
-        return [f"{name}_{k}_{side}" for k in numbers]
+            return [name]
+        return [fascicle_name(name, side, k) for k in numbers]
 
     # The sphincters' segments, of one fibre each, in parts along them: the
     # orbicularis oris' in three, the orbicularis oculi's ring in two.
@@ -148,12 +148,13 @@ def test_import_writes_a_valid_model_on_ict_vertices(
 
     def parts_of(m: Muscle) -> list[str]:
         numbers = along(m.name) if len(m.fibers) == 1 else across(m.name)
-        if len(numbers) == 1:
-            return [m.name]
-        return [fascicle_name(m.name, m.side, k) for k in numbers]
+        return fascicles_of(m.name, m.side, numbers)
 
     fibre_muscles = [name for m in template_muscles() for name in parts_of(m)] + [
-        name for ict in ICT_MUSCLES for side in "lr" for name in fascicles_of(ict, side)
+        name
+        for ict in ICT_MUSCLES
+        for side, suffix in (("left", "l"), ("right", "r"))
+        for name in fascicles_of(f"{ict}_{suffix}", side, across(ict))
     ]
     assert len(fibre_muscles) == 271
     assert "orbicularis_oris_marginal_upper_3_l" in fibre_muscles
@@ -173,9 +174,8 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     # relax below its tone, down to −tone, and contract up to 1 − tone.
     options = IctOptions()
     lips = [n.startswith(("orbicularis_oris", "incisivus")) for n in fibre_muscles]
-    assert (
-        sum(lips) == 8 * 3 + 4 * 5
-    )  # the orbicularis' segments' parts, the incisivi's
+    # The orbicularis' segments' parts, the incisivi's fascicles.
+    assert sum(lips) == 8 * 3 + 4 * 5
     tones = np.where(
         lips, options.rest_tone_by_prefix["orbicularis_oris"], options.rest_tone
     )
@@ -272,18 +272,12 @@ def test_import_writes_a_valid_model_on_ict_vertices(
 def _moved_markers_mm(bundle: Path, activations: np.ndarray) -> np.ndarray:
     """The markers' displacements (M × 3, mm) from rest at the equilibrium of
     ``activations`` (jaw closed), solved by the worker from the rest state."""
-    request = pb.Forward(
-        frames=[pb.ForwardInput(activations=activations.tolist(), jaw=[0.0, 0.0, 0.0])]
-    )
+    request = build_forward_request(activations[None], np.zeros((1, 3)))
     with WorkerProcess() as worker:
         worker.request(pb.LoadModel(path=str(bundle)))
-        replies = list(
-            worker.stream(request, is_last=lambda r: r.HasField("forward_done"))
-        )
-    assert not replies[-1].forward_done.failed_frames
-    solved = np.frombuffer(
-        replies[0].forward_frame.marker_positions, dtype="<f8"
-    ).reshape(-1, 3)
+        result = run_forward(worker, request)
+    assert not result.failed_frames
+    solved = result.markers_m[0]
     moved: np.ndarray = (solved - read_bundle(bundle).marker_positions_m()) * 1e3
     return moved
 

@@ -437,7 +437,7 @@ def _print_fits(
             else:
                 done.append(result)
                 bar.console.print(
-                    f"{result.target.stem}: explained {_measure(result.explained)} "
+                    f"{escape(result.target.stem)}: explained {_measure(result.explained)} "
                     f"(rms {result.rms_mm:.3f} mm of {result.displacement_rms_mm:.3f} mm "
                     f"moved, {result.seconds:.0f} s)"
                 )
