@@ -49,11 +49,11 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.46]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.45]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
     "3 mm above its rest (jawOpen drops it 35 mm) while the chin drops 22 mm, and the fit "
-    "trades one for the other, the jaw opened 8.5° [0.53]; the same at --weight 0.5 [0.63], "
-    "at 0.3 (lips sealed over a jaw opened 6°) [0.72]",
+    "trades one for the other, the jaw opened 9° [0.53]; the same at --weight 0.5 [0.63], "
+    "at 0.3 (lips sealed over a jaw opened 6°) [0.73]",
 }
 
 
@@ -138,10 +138,10 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         return [fascicle_name(name, side, k) for k in numbers]
 
     # The sphincters' segments, of one fibre each, in parts along them: the
-    # orbicularis oris' in three, the orbicularis oculi's ring in two.
+    # orbicularis oris' in four, the orbicularis oculi's ring in two.
     def along(name: str) -> range:
         if name.startswith("orbicularis_oris"):
-            return range(1, 4)
+            return range(1, 5)
         if name.startswith("orbicularis_oculi"):
             return range(1, 3)
         return range(1, 2)
@@ -156,8 +156,8 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         for side, suffix in (("left", "l"), ("right", "r"))
         for name in fascicles_of(f"{ict}_{suffix}", side, across(ict))
     ]
-    assert len(fibre_muscles) == 271
-    assert "orbicularis_oris_marginal_upper_3_l" in fibre_muscles
+    assert len(fibre_muscles) == 279
+    assert "orbicularis_oris_marginal_upper_4_l" in fibre_muscles
     assert "orbicularis_oculi_2_r" in fibre_muscles
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
     counts = np.bincount(
@@ -175,7 +175,7 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     options = IctOptions()
     lips = [n.startswith(("orbicularis_oris", "incisivus")) for n in fibre_muscles]
     # The orbicularis' segments' parts, the incisivi's fascicles.
-    assert sum(lips) == 8 * 3 + 4 * 5
+    assert sum(lips) == 8 * 4 + 4 * 5
     tones = np.where(
         lips, options.rest_tone_by_prefix["orbicularis_oris"], options.rest_tone
     )
@@ -363,7 +363,7 @@ def test_fit_recovers_a_shape_the_model_made(
     model = read_bundle(imported)
     activations = np.zeros(len(model.muscle_names))
     activations[model.muscle_names.index("zygomaticus_major_3_l")] = 0.6
-    for part in (1, 2, 3):  # The whole segment of the orbicularis.
+    for part in (1, 2, 3, 4):  # The whole segment of the orbicularis.
         name = f"orbicularis_oris_peripheral_lower_{part}_r"
         activations[model.muscle_names.index(name)] = 0.4
     relaxed = model.muscle_names.index("depressor_anguli_oris_3_l")
@@ -469,7 +469,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 271 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 279 + len(INTRAORAL_PRESSURES)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 

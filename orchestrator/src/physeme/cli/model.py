@@ -193,7 +193,7 @@ def import_ict_command(
             "--fascicles/--whole-muscles",
             help="Drive each fibre of a fan muscle as its own fascicle "
             "(zygomaticus_major_1_l … _7_l; the orbicularis oris' and oculi's segments in "
-            "parts along them; 271 muscle actuators), or each muscle as one (51).",
+            "parts along them; 279 muscle actuators), or each muscle as one (51).",
         ),
     ] = True,
     fan_fibres: Annotated[

@@ -812,9 +812,9 @@ class IctOptions:
     )
     #: Muscles of one fibre whose name starts with a key (the first matching key
     #: counts) driven as this many fascicles along the fibre (:func:`split_along`,
-    #: numbered from the fibre's start): each segment of the orbicularis oris in three
-    #: (medial, middle, lateral: the lip is not one motor unit, and a shape of one side
-    #: presses or rolls one part of a lip), the orbicularis oculi's ring in two (from
+    #: numbered from the fibre's start): each segment of the orbicularis oris in four
+    #: (from the midline to the corner: the lip is not one motor unit, and a shape of one
+    #: side presses or rolls one part of a lip), the orbicularis oculi's ring in two (from
     #: the lateral canthus: _1 over the upper lid, which lowers it as in a blink, _2
     #: under the lower, which lifts it and the cheek below as in a squint; one ring
     #: closed both lids at once and bulged them forward). Measured at 27k tets (fit-shape
@@ -823,10 +823,11 @@ class IctOptions:
     #: jawLeft): unsplit 0.935 0.873 0.856 0.825 | 0.872 0.887 0.846 0.781 0.814 0.915,
     #: mean 0.860 (the six after the bar 0.853); the orbicularis oris in two 0.930
     #: 0.887 0.846 0.840 | 0.883 0.895 0.853 0.800 0.825 0.899, 0.866 (0.859); in three
-    #: with the oculi in two (the default) 0.930 0.883 0.846 0.831 | 0.885 0.890 0.859
-    #: 0.822 0.817 0.918, 0.868 (0.865).
+    #: with the oculi in two 0.930 0.883 0.846 0.831 | 0.885 0.890 0.859 0.822 0.817
+    #: 0.918, 0.868 (0.865); in four with the oculi in two (the default) 0.933 0.882
+    #: 0.854 0.843 | 0.892 0.900 0.854 0.841 0.829 0.913, 0.874 (0.872).
     parts_along_by_prefix: dict[str, int] = field(
-        default_factory=lambda: {"orbicularis_oris": 3, "orbicularis_oculi": 2}
+        default_factory=lambda: {"orbicularis_oris": 4, "orbicularis_oculi": 2}
     )
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
