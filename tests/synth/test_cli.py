@@ -10,6 +10,7 @@ from typing import Any
 
 from physeme.align import write_timeline_json
 from physeme.cli.main import app
+from physeme.errors import PhysemeError
 from physeme.physemes import write_take_npz
 from typer.testing import CliRunner
 
@@ -28,15 +29,20 @@ def _run(*args: str) -> Any:
     return CliRunner().invoke(app, list(args))
 
 
-def test_synth_from_the_store(tiny_model: Any, tmp_path: Path) -> None:
-    source = tmp_path / "takes"
+def _store_with_a_set(folder: Path) -> str:
+    source = folder / "takes"
     source.mkdir()
     for signals, timeline in helpers.library_takes():
         write_take_npz(source / f"{signals.take}.npz", signals)
         write_timeline_json(source / f"{signals.take}.json", timeline)
-    url = f"sqlite:///{tmp_path / 'store.db'}"
+    url = f"sqlite:///{folder / 'store.db'}"
     result = _run("physemes", "rebuild", "--source", str(source), "--store-url", url)
     assert result.exit_code == 0, result.stdout
+    return url
+
+
+def test_synth_from_the_store(tiny_model: Any, tmp_path: Path) -> None:
+    url = _store_with_a_set(tmp_path)
     phones = tmp_path / "pam.json"
     write_timeline_json(phones, TARGET)
     out = tmp_path / "out"
@@ -77,3 +83,26 @@ def test_synth_without_a_store_set_says_what_to_do(
 def test_synth_needs_audio_and_text_or_phones() -> None:
     result = _run("synth", "--text", "hello")
     assert result.exit_code != 0
+
+
+def test_synth_refuses_bad_expressions_clearly(tiny_model: Any, tmp_path: Path) -> None:
+    phones = tmp_path / "pam.json"
+    write_timeline_json(phones, TARGET)
+    batch = tmp_path / "batch.json"
+    batch.write_text(json.dumps({"fits": [{"activations": {}}, {"activations": {}}]}))
+    words = tmp_path / "words.json"
+    words.write_text(json.dumps({"activations": {"depressor_r": "high"}}))
+    url = _store_with_a_set(tmp_path)
+    for expression, message in [
+        ("grin", "unknown expression 'grin'"),
+        (str(batch), "holds 2 fits"),
+        (str(words), "expected a JSON object"),
+        ('{"depressor": 0.2}', "unknown expression"),  # not a file: a preset's name
+    ]:
+        result = _run(
+            "synth", "--phones", str(phones), "--model", str(tiny_model.path),
+            "--store-url", url, "--expression", expression, "--out", str(tmp_path / "out"),
+        )  # fmt: skip
+        assert isinstance(result.exception, PhysemeError), result.exception
+        assert message in str(result.exception)
+        assert not (tmp_path / "out").exists()  # refused before any work

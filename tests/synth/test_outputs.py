@@ -73,13 +73,45 @@ def test_expression_presets_and_mappings() -> None:
         {"zygomaticus_major_l": 0.4, "procerus": 0.2}, GENERATED
     )
     assert one_side.tolist() == [0.4, 0.0, 0.0, 0.2]
+    # A fitted expression relaxes some muscles below their tone.
+    relaxed = expression_vector({"corrugator_l": -0.2, "procerus": 0.1}, GENERATED)
+    assert relaxed.tolist() == [0.0, 0.0, -0.2, 0.1]
     assert set(EXPRESSION_PRESETS) >= {"smile", "frown"}
+
+
+#: Names as an imported ICT face drives them: fans in fascicles, sphincters in parts.
+FASCICLES = [
+    "zygomaticus_major_1_l",
+    "zygomaticus_major_2_l",
+    "zygomaticus_major_1_r",
+    "orbicularis_oculi_2_l",
+    "procerus_1",
+    "procerus_2",
+    "risorius_l",
+]
+
+
+def test_expressions_reach_every_fascicle_of_a_muscle() -> None:
+    smile = expression_vector("smile", FASCICLES)
+    assert smile.tolist() == [0.55, 0.55, 0.55, 0.15, 0.0, 0.0, 0.15]
+    mapping = {
+        "zygomaticus_major_l": 0.4,
+        "zygomaticus_major_1_r": 0.3,
+        "procerus": 0.2,
+    }
+    assert expression_vector(mapping, FASCICLES).tolist() == [
+        0.4, 0.4, 0.3, 0.0, 0.2, 0.2, 0.0
+    ]  # fmt: skip
+    # A fascicle's number is not a muscle of its own name's prefix.
+    with pytest.raises(ValueError, match="does not have"):
+        expression_vector({"zygomaticus": 0.3}, FASCICLES)
 
 
 @pytest.mark.parametrize(
     ("expression", "message"),
     [("grin", "unknown expression"), ({"nasalis": 0.3}, "does not have"),
-     ({"procerus": 1.5}, r"expected \[0, 1\]")],
+     ({"procerus": 1.5}, r"expected \[-1, 1\]"),
+     ({"procerus": -1.2}, r"expected \[-1, 1\]")],
 )  # fmt: skip
 def test_bad_expressions_are_clear_errors(expression: object, message: str) -> None:
     with pytest.raises(ValueError, match=message):

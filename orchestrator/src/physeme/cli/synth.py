@@ -64,11 +64,27 @@ def _expression(value: str | None) -> str | dict[str, float] | None:
         return None
     path = Path(value)
     if path.suffix == ".json" and path.is_file():
-        data: Any = json.loads(path.read_text())
+        try:
+            data: Any = json.loads(path.read_text())
+        except json.JSONDecodeError as err:
+            raise PhysemeError(f"{path}: not JSON ({err})") from None
+        if isinstance(data, dict) and isinstance(data.get("fits"), list):
+            if len(data["fits"]) != 1:
+                raise PhysemeError(
+                    f"{path}: holds {len(data['fits'])} fits; give one shape's "
+                    "(physeme model fit-shape BUNDLE SHAPE --output json)"
+                )
+            data = data["fits"][0]
         if isinstance(data, dict) and isinstance(data.get("activations"), dict):
             data = data["activations"]
-        if not isinstance(data, dict):
-            raise PhysemeError(f"{path}: expected a JSON object {{muscle: activation}}")
+        numbers = isinstance(data, dict) and all(
+            isinstance(v, int | float) and not isinstance(v, bool) for v in data.values()
+        )
+        if not numbers:
+            raise PhysemeError(
+                f"{path}: expected a JSON object {{muscle: activation}} "
+                "(or fit-shape's JSON, whose activations are one)"
+            )
         return {str(k): float(v) for k, v in data.items()}
     return value
 
@@ -126,7 +142,9 @@ def synth_command(
         str | None,
         typer.Option(
             help="Add an expression: smile, frown, surprise, or a JSON file "
-            "{muscle: activation} (e.g. the output of model fit-shape)."
+            "{muscle: activation} (a muscle's name sets all its fascicles; values in "
+            "[-1, 1], changes from the neutral face), e.g. the JSON of one shape's "
+            "model fit-shape."
         ),
     ] = None,
     expression_gain: Annotated[float, typer.Option(min=0.0, help="Scale of the expression.")] = 1.0,
@@ -184,6 +202,7 @@ def synth_command(
     from physeme.worker.process import WorkerProcess
 
     timeline = _timeline(audio, text, phones, pronounce or [])
+    named = _expression(expression)
     engine = open_store(store_url)
     try:
         with make_session_factory(engine)() as session:
@@ -201,14 +220,16 @@ def synth_command(
     finally:
         engine.dispose()
     bundle = read_bundle(model_path)
-    named = _expression(expression)
-    vector = None if named is None else expression_vector(named, bundle.muscle_names).numpy()
+    try:
+        vector = None if named is None else expression_vector(named, bundle.muscle_names)
+    except ValueError as err:
+        raise PhysemeError(f"--expression: {err}") from None
     folder = out or REPO_ROOT / "out" / "synth" / _slug(text or timeline_name(phones))
     options = SynthOptions(
         forward_request=_forward_builder(mode, contact, object_mesh, object_path, object_on_jaw),
         rate_hz=rate,
         seed=seed,
-        expression=vector,
+        expression=None if vector is None else vector.numpy(),
         expression_gain=expression_gain,
         simulate=simulate,
         exr_size=exr_size,

@@ -258,14 +258,20 @@ def fascicle_name(muscle: str, side: str, number: int) -> str:
 FASCICLE_NAME = re.compile(r"^(.*)_\d+(_[lr])?$")
 
 
+def muscle_of(name: str) -> str:
+    """The muscle a driven fascicle or part belongs to, its side kept:
+    ``zygomaticus_major_3_l`` → ``zygomaticus_major_l``, ``procerus_2`` → ``procerus``
+    (:func:`fascicle_name` read backwards); a name without a number is a whole muscle."""
+    match = FASCICLE_NAME.match(name)
+    return "".join(g or "" for g in match.groups()) if match else name
+
+
 def _fibres_by_muscle(muscle_set: Sequence[Muscle]) -> list[tuple[str, list[FloatArray]]]:
     """(muscle, its fibres) with the fascicles of one muscle together, in order: the
     preview draws a muscle in one colour, with one entry in its legend."""
     grouped: dict[str, list[FloatArray]] = {}
     for muscle in muscle_set:
-        match = FASCICLE_NAME.match(muscle.name)
-        name = "".join(g or "" for g in match.groups()) if match else muscle.name
-        grouped.setdefault(name, []).extend(np.array(f) for f in muscle.fibers)
+        grouped.setdefault(muscle_of(muscle.name), []).extend(np.array(f) for f in muscle.fibers)
     return list(grouped.items())
 
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import torch
 
+from physeme.model.ict import muscle_of
+
 
 def add_expression(
     activations: torch.Tensor,
@@ -58,8 +60,8 @@ def add_expression(
     return torch.minimum(torch.maximum(activations + g * expr, low), high)
 
 
-#: Generated expressions: activation per muscle (base name, both sides), for the
-#: muscle set of the generated face (and any model that names its muscles alike).
+#: Generated expressions: activation per muscle (base name, both sides, every
+#: fascicle), for the muscle set of the generated face and of the imported faces.
 EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
     "smile": {
         "zygomaticus_major": 0.55,
@@ -79,11 +81,20 @@ EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
 }
 
 
-def _base_name(muscle: str) -> str:
+def _without_side(muscle: str) -> str:
     for suffix in ("_l", "_r"):
         if muscle.endswith(suffix):
             return muscle[: -len(suffix)]
     return muscle
+
+
+def _names_of(muscle: str) -> set[str]:
+    """What an expression may call a model's muscle: its own name, without its side,
+    and the whole muscle it is a fascicle of (an ICT model drives
+    ``zygomaticus_major_3_l``: ``zygomaticus_major_l`` and ``zygomaticus_major`` name it
+    with the fan's other fascicles)."""
+    whole = muscle_of(muscle)
+    return {muscle, _without_side(muscle), whole, _without_side(whole)}
 
 
 def expression_vector(
@@ -92,10 +103,13 @@ def expression_vector(
     """(muscles,) float64 activations of a named preset or a {muscle: activation} mapping.
 
     A mapping may name muscles exactly (``zygomaticus_major_l``) or by their base name
-    (``zygomaticus_major``: both sides). A preset uses those of its muscles the model has.
+    (``zygomaticus_major``: both sides); on a model driven in fascicles
+    (``zygomaticus_major_3_l``) a muscle's name sets all of its fascicles, a fascicle's
+    name only that one. A preset uses those of its muscles the model has.
 
     Raises:
-        ValueError: Unknown preset, a name that matches no muscle, or a value outside [0, 1].
+        ValueError: Unknown preset, a name that matches no muscle, or a value outside
+            [−1, 1] (a change of activation, as fit-shape reports it).
     """
     if isinstance(expression, str):
         if expression not in EXPRESSION_PRESETS:
@@ -108,9 +122,11 @@ def expression_vector(
     preset = isinstance(expression, str)
     vector = torch.zeros(len(muscle_names), dtype=torch.float64)
     for name, value in mapping.items():
-        if not 0.0 <= float(value) <= 1.0:
-            raise ValueError(f"expression activation of {name} is {value}; expected [0, 1]")
-        hits = [i for i, m in enumerate(muscle_names) if m == name or _base_name(m) == name]
+        # A fitted expression is a change from the neutral face, which may relax a
+        # muscle below its resting tone: negative; add_expression clamps the sum.
+        if not -1.0 <= float(value) <= 1.0:
+            raise ValueError(f"expression activation of {name} is {value}; expected [-1, 1]")
+        hits = [i for i, m in enumerate(muscle_names) if name in _names_of(m)]
         if not hits and not preset:  # a preset uses the muscles a model has
             raise ValueError(f"expression names muscle {name!r}, which the model does not have")
         vector[hits] = float(value)
