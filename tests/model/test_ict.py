@@ -470,6 +470,17 @@ def test_fit_shape_explains_the_expression(
     )
     assert fit["explained"] >= 0.7, fit
     assert len(fit["activations"]) == 279 + len(INTRAORAL_PRESSURES)
+    # Each marker's error, the worst first, adds up to the RMS; the displacements to
+    # the shape's.
+    errors = fit["marker_errors"]
+    assert len(errors) == fit["markers"] and errors[0]["name"].startswith("ict_")
+    assert errors[0]["error_mm"] == pytest.approx(fit["max_error_mm"])
+    for key, rms in (
+        ("error_mm", fit["rms_mm"]),
+        ("moved_mm", fit["displacement_rms_mm"]),
+    ):
+        values = np.array([m[key] for m in errors])
+        assert np.sqrt(np.mean(values**2)) == pytest.approx(rms)
     assert (tmp_path / "fit.png").stat().st_size > 50_000
 
 

@@ -406,6 +406,11 @@ def _print_one_fit(result: ShapeFit | FailedFit, output: OutputFormat) -> None:
         f"{k} {v:+.2f}" for k, v in largest_changes(result.activations) if abs(v) >= 0.005
     )
     console.print(f"activations: {active or 'none of magnitude 0.005 or more'}")
+    worst = ", ".join(
+        f"{m['name']} {m['error_mm']:.2f} mm (moved {m['moved_mm']:.2f})"
+        for m in summary["marker_errors"][:5]
+    )
+    console.print(f"worst markers: {worst}")
     console.print(f"picture: {result.png}")
 
 

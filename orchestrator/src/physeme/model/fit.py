@@ -157,11 +157,24 @@ class ShapeFit:
     added: tuple[Path, ...] = ()
     #: The combination's weight (combined_target_mm).
     weight: float = 1.0
+    #: The markers' names, in the order of the marker arrays.
+    marker_names: tuple[str, ...] = ()
 
     @property
     def from_rest_explained(self) -> float:
         """``explained`` at the equilibrium reached from the rest state."""
         return _explained(self.from_rest_rms_mm, self.displacement_rms_mm)
+
+    def marker_errors(self) -> list[dict[str, Any]]:
+        """Each marker's error (fit vs target) and how far the target moved it from the
+        neutral (mm), the worst first: where the model falls short."""
+        error = np.linalg.norm(self.fit_markers_mm - self.target_markers_mm, axis=1)
+        moved = np.linalg.norm(self.target_markers_mm - self.neutral_markers_mm, axis=1)
+        names = self.marker_names or tuple(f"#{i}" for i in range(len(error)))
+        return [
+            {"name": names[i], "error_mm": float(error[i]), "moved_mm": float(moved[i])}
+            for i in np.argsort(-error, kind="stable")
+        ]
 
     def summary(self) -> dict[str, Any]:
         """The numbers, JSON-ready."""
@@ -188,6 +201,7 @@ class ShapeFit:
             },
             "activations": self.activations,
             "markers": len(self.target_markers_mm),
+            "marker_errors": self.marker_errors(),
             "seconds": self.seconds,
             "png": str(self.png) if self.png is not None else None,
         }
@@ -552,6 +566,7 @@ def _fit_loaded(
         target_vertices_mm=target.vertices_mm,
         added=target.added,
         weight=target.weight,
+        marker_names=tuple(model.marker_names),
     )
     if png is not None:
         render_fit(png, model, result)
