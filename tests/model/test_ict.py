@@ -120,10 +120,12 @@ def test_import_writes_a_valid_model_on_ict_vertices(
     # as one fascicle per fibre, each with tets, and last the intraoral pressure (no
     # tets: it pushes on the mouth's free surface).
     # Seven fibres across each fan, three across the brow's (its coarse mesh resolves
-    # no more), five across the narrow mentalis and incisivi, one along the small
-    # depressor septi.
+    # no more) and the upper lid's levator, five across the narrow mentalis and
+    # incisivi, one along the small depressor septi.
     def across(name: str) -> range:
-        if name.startswith(("corrugator", "frontalis", "procerus")):
+        if name.startswith(
+            ("corrugator", "frontalis", "procerus", "levator_palpebrae")
+        ):
             return range(1, 4)
         if name.startswith(("mentalis", "incisivus")):
             return range(1, 6)
@@ -156,7 +158,7 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         for side, suffix in (("left", "l"), ("right", "r"))
         for name in fascicles_of(f"{ict}_{suffix}", side, across(ict))
     ]
-    assert len(fibre_muscles) == 279
+    assert len(fibre_muscles) == 285
     assert "orbicularis_oris_marginal_upper_4_l" in fibre_muscles
     assert "orbicularis_oculi_2_r" in fibre_muscles
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
@@ -312,11 +314,12 @@ def test_intraoral_pressure_puffs_the_cheeks_and_lips(
     assert np.abs(moved_mm[forehead]).max() < 0.2 * min(puffs), puffs
 
 
-def test_the_orbicularis_oculi_closes_the_lids_apart(imported: Path) -> None:
+def test_the_lids_close_and_open_apart(imported: Path) -> None:
     """The orbicularis oculi's upper part (orbicularis_oculi_1_l, over the upper lid)
     lowers the upper lid's margin as in a blink and does not lift the lower lid; its
     lower part (_2_l) lifts the lower lid's margin as in a squint and leaves the upper
-    lid; neither moves the other eye."""
+    lid; the levator palpebrae lifts the upper lid (eyes wide) and leaves the lower;
+    none moves the other eye."""
     model = read_bundle(imported)
     rest_mm = model.marker_positions_m() * 1e3
 
@@ -331,12 +334,13 @@ def test_the_orbicularis_oculi_closes_the_lids_apart(imported: Path) -> None:
     other_eye = (rest_mm[:, 0] < -10.0) & (np.abs(rest_mm[:, 1] - eye_y) < 15.0)
     assert other_eye.sum() >= 4
 
-    def rise_mm(part: str) -> tuple[float, float, float]:
-        """(upper lid's, lower lid's rise; the other eye's largest motion) at the part's
+    def rise_mm(*parts: str) -> tuple[float, float, float]:
+        """(upper lid's, lower lid's rise; the other eye's largest motion) at the parts'
         full activation."""
         activations = np.zeros(len(model.muscle_names))
-        k = model.muscle_names.index(part)
-        activations[k] = model.activation_upper[k]
+        for part in parts:
+            k = model.muscle_names.index(part)
+            activations[k] = model.activation_upper[k]
         moved = _moved_markers_mm(imported, activations)
         return (
             float(moved[upper_lid, 1].mean()),
@@ -349,6 +353,9 @@ def test_the_orbicularis_oculi_closes_the_lids_apart(imported: Path) -> None:
     assert other < 0.3, other
     upper, lower, other = rise_mm("orbicularis_oculi_2_l")
     assert lower > 2.5 and abs(upper) < 0.3 * lower, (upper, lower)
+    assert other < 0.3, other
+    upper, lower, other = rise_mm(*(f"levator_palpebrae_{k}_l" for k in (1, 2, 3)))
+    assert upper > 2.0 and abs(lower) < 0.3 * upper, (upper, lower)
     assert other < 0.3, other
 
 
@@ -469,7 +476,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 279 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 285 + len(INTRAORAL_PRESSURES)
     # Each marker's error, the worst first, adds up to the RMS; the displacements to
     # the shape's.
     errors = fit["marker_errors"]

@@ -193,7 +193,7 @@ def import_ict_command(
             "--fascicles/--whole-muscles",
             help="Drive each fibre of a fan muscle as its own fascicle "
             "(zygomaticus_major_1_l … _7_l; the orbicularis oris' and oculi's segments in "
-            "parts along them; 279 muscle actuators), or each muscle as one (51).",
+            "parts along them; 285 muscle actuators), or each muscle as one (53).",
         ),
     ] = True,
     fan_fibres: Annotated[
@@ -203,9 +203,9 @@ def import_ict_command(
             max=9,
             show_default=False,
             help="Fibres across each fan muscle of the lower and mid face (default 7, "
-            "IctOptions.fan_fibres; the brow's carry at most 3, the mentalis' and the "
-            "incisivi's at most 5, the depressor septi's 1): 5 gives 197 fascicles, 3 "
-            "gives 129. At 27k tets the narrowest of 7 hold 1-2 tets; a fibre that holds "
+            "IctOptions.fan_fibres; the brow's and the upper lid's levator carry at most "
+            "3, the mentalis' and the incisivi's at most 5, the depressor septi's 1): 5 "
+            "gives 193 fascicles, 3 gives 125. At 27k tets the narrowest of 7 hold 1-2 tets; a fibre that holds "
             "none is refused by the builder (a finer --tets helps).",
         ),
     ] = None,

@@ -216,6 +216,18 @@ ICT_MUSCLES: dict[
     # 0.803 | 0.781 (with three fascicles a side 0.816: the press' fit varies by 0.02
     # with any change to the actuators).
     "depressor_septi": ((4.0, 12.0, 0.1), (2.5, 26.0, 0.8), 2.0, 2.0),
+    # Levator palpebrae superioris: from deep under the orbit's roof (behind the brow,
+    # near the bone) to the upper lid above its margin (template margin y ≈ 62.5-64.7);
+    # it lifts and retracts the upper lid (eyeWide, and the lids following an upward
+    # gaze), which nothing else in the face does: the orbicularis oculi only closes
+    # the lids and the frontalis lifts the brow. Three fascicles across the lid. At
+    # full drive (27k tets) the upper lid's margin rises 3.2 mm and moves 2 mm back at
+    # its middle (ICT 3751), 2.0 mm at its lateral end, the lower lid's 0.5 mm, the
+    # skin over the lid's fold (ICT 4173) 3.1 mm. A lower insertion (at the margin,
+    # y 62) lifted the lower lid more than the upper (the flesh behind the eye's
+    # opening is one plug); a shorter, shallower path (72 → 65, depth 0.02 → 0.55)
+    # lifted the margin only 2.1 mm.
+    "levator_palpebrae": ((32.0, 75.0, 0.05), (32.0, 65.5, 0.6), 2.0, 12.0),
 }
 
 
@@ -805,7 +817,7 @@ class IctOptions:
     #: carry at most this many: the brow's 3 (its mesh is coarse, 11 mm skin spacing: 5
     #: leave a brow fascicle without a tet at the coarsest face, ~17k tets), the
     #: narrow fans of the mentalis and the incisivi (4 and 3 mm across) 5, the depressor
-    #: septi 1.
+    #: septi 1, the levator palpebrae 3 across the upper lid.
     fan_fibres_by_prefix: dict[str, int] = field(
         default_factory=lambda: {
             "corrugator": 3,
@@ -814,6 +826,7 @@ class IctOptions:
             "mentalis": 5,
             "incisivus": 5,
             "depressor_septi": 1,
+            "levator_palpebrae": 3,
         }
     )
     #: Muscles of one fibre whose name starts with a key (the first matching key
