@@ -49,10 +49,10 @@ TETS = 27000  # the size the fit table was measured at
 #: taken off the list.
 SHORT_OF_GOAL: dict[str, str] = {
     "mouthClose": "lips closed over an open jaw: alone it lifts the lower lip 31 mm "
-    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.45]; "
+    "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.46]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
     "3 mm above its rest (jawOpen drops it 35 mm) while the chin drops 22 mm, and the fit "
-    "trades one for the other, the jaw opened 9° [0.53]; the same at --weight 0.5 [0.63], "
+    "trades one for the other, the jaw opened 9° [0.54]; the same at --weight 0.5 [0.64], "
     "at 0.3 (lips sealed over a jaw opened 6°) [0.73]",
 }
 
