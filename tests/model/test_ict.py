@@ -52,7 +52,7 @@ SHORT_OF_GOAL: dict[str, str] = {
     "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.46]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
     "3 mm above its rest (jawOpen drops it 35 mm) while the chin drops 22 mm, and the fit "
-    "trades one for the other, the jaw opened 9° [0.54]; the same at --weight 0.5 [0.64], "
+    "trades one for the other, the jaw opened 8° [0.52]; the same at --weight 0.5 [0.67], "
     "at 0.3 (lips sealed over a jaw opened 6°) [0.73]",
 }
 

@@ -100,6 +100,18 @@ DEFAULT_SETTINGS: dict[str, Any] = {
     "max_marker_rms_mm": 1e4,
     # One shape far from the rest state: the Jacobian changes along the way.
     "jacobian_policy": "EXACT",
+    # The equilibria to 0.02 N (the inverse's default, 0.25 N, is marker accuracy for
+    # a capture's frames): at 0.25 N the inverse reads the markers off equilibria the
+    # final forward solve moves by up to 0.04 mm RMS (mouthPucker 0.033, jawLeft
+    # 0.025; a shape the model made, 0.032 against 0.073), and it optimizes those.
+    # Measured at 27k tets (the ten shapes of the note), 0.25 N | 0.02 N: jawOpen
+    # 0.928 | 0.940, mouthPucker 0.882 | 0.884, mouthSmile_L 0.860 | 0.861,
+    # mouthStretch_L 0.851 | 0.834 (another equilibrium of the cheek), cheekPuff_L
+    # 0.886 | 0.895, mouthFrown_L 0.901 | 0.901, mouthLowerDown_L 0.854 | 0.866,
+    # mouthPress_L 0.840 | 0.839, mouthUpperUp_L 0.825 | 0.830, jawLeft 0.910 |
+    # 0.917; mean 0.874 | 0.877, in about the same time (805 s for the ten against
+    # 786), the inverse's and the reported RMS within 0.004 mm.
+    "newton": {"absolute_tolerance": 0.02, "relative_tolerance": 1e-6},
 }
 
 
