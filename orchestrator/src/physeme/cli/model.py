@@ -205,8 +205,8 @@ def import_ict_command(
             help="Fibres across each fan muscle of the lower and mid face (default 7, "
             "IctOptions.fan_fibres; the brow's and the upper lid's levator carry at most "
             "3, the mentalis' and the incisivi's at most 5, the depressor septi's 1): 5 "
-            "gives 193 fascicles, 3 gives 125. At 27k tets the narrowest of 7 hold 1-2 tets; a fibre that holds "
-            "none is refused by the builder (a finer --tets helps).",
+            "gives 193 fascicles, 3 gives 125. At 27k tets the narrowest of 7 hold 1-2 "
+            "tets; a fibre that holds none is refused by the builder (a finer --tets helps).",
         ),
     ] = None,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (

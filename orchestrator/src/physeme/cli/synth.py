@@ -221,7 +221,7 @@ def synth_command(
         engine.dispose()
     bundle = read_bundle(model_path)
     try:
-        vector = None if named is None else expression_vector(named, bundle.muscle_names)
+        vector = None if named is None else expression_vector(named, bundle.muscle_names).numpy()
     except ValueError as err:
         raise PhysemeError(f"--expression: {err}") from None
     folder = out or REPO_ROOT / "out" / "synth" / _slug(text or timeline_name(phones))
@@ -229,7 +229,7 @@ def synth_command(
         forward_request=_forward_builder(mode, contact, object_mesh, object_path, object_on_jaw),
         rate_hz=rate,
         seed=seed,
-        expression=None if vector is None else vector.numpy(),
+        expression=vector,
         expression_gain=expression_gain,
         simulate=simulate,
         exr_size=exr_size,

@@ -94,6 +94,8 @@ from physeme.model.spec import (
     Muscle,
     Pressure,
     Vec3,
+    fascicle_name,
+    muscle_of,
     write_spec,
 )
 
@@ -256,26 +258,6 @@ def ict_muscles(
                 )
             )
     return out
-
-
-def fascicle_name(muscle: str, side: str, number: int) -> str:
-    """The name of fascicle ``number`` (1, 2, …) of ``muscle``: the number before the
-    side's suffix, ``zygomaticus_major_l`` → ``zygomaticus_major_2_l``, so the side
-    stays last and a prefix of the muscle's name is a prefix of its fascicles'."""
-    suffix = {"left": "_l", "right": "_r"}.get(side, "")
-    base = muscle.removesuffix(suffix) if suffix else muscle
-    return f"{base}_{number}{suffix}"
-
-
-FASCICLE_NAME = re.compile(r"^(.*)_\d+(_[lr])?$")
-
-
-def muscle_of(name: str) -> str:
-    """The muscle a driven fascicle or part belongs to, its side kept:
-    ``zygomaticus_major_3_l`` → ``zygomaticus_major_l``, ``procerus_2`` → ``procerus``
-    (:func:`fascicle_name` read backwards); a name without a number is a whole muscle."""
-    match = FASCICLE_NAME.match(name)
-    return "".join(g or "" for g in match.groups()) if match else name
 
 
 def _fibres_by_muscle(muscle_set: Sequence[Muscle]) -> list[tuple[str, list[FloatArray]]]:

@@ -13,6 +13,7 @@ interface, fixed), ``g bone_jaw`` (mandible interface, moves with the jaw) and
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -37,6 +38,28 @@ REGIONS: tuple[Region, ...] = (
     "slide_jaw",
     "oral",
 )
+
+
+# Names of the driven parts of a muscle (a fan's fascicles, a sphincter segment's
+# parts, as the ICT import drives them), and back to the whole muscle.
+def fascicle_name(muscle: str, side: str, number: int) -> str:
+    """The name of fascicle ``number`` (1, 2, …) of ``muscle``: the number before the
+    side's suffix, ``zygomaticus_major_l`` → ``zygomaticus_major_2_l``, so the side
+    stays last and a prefix of the muscle's name is a prefix of its fascicles'."""
+    suffix = {"left": "_l", "right": "_r"}.get(side, "")
+    base = muscle.removesuffix(suffix) if suffix else muscle
+    return f"{base}_{number}{suffix}"
+
+
+FASCICLE_NAME = re.compile(r"^(.*)_\d+(_[lr])?$")
+
+
+def muscle_of(name: str) -> str:
+    """The muscle a driven fascicle or part belongs to, its side kept:
+    ``zygomaticus_major_3_l`` → ``zygomaticus_major_l``, ``procerus_2`` → ``procerus``
+    (:func:`fascicle_name` read backwards); a name without a number is a whole muscle."""
+    match = FASCICLE_NAME.match(name)
+    return "".join(g or "" for g in match.groups()) if match else name
 
 
 class Material(BaseModel):

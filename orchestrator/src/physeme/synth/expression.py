@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from physeme.model.ict import muscle_of
+from physeme.model.spec import muscle_of
 
 
 def add_expression(
@@ -121,12 +121,13 @@ def expression_vector(
         mapping = expression
     preset = isinstance(expression, str)
     vector = torch.zeros(len(muscle_names), dtype=torch.float64)
+    names_of = [_names_of(m) for m in muscle_names]
     for name, value in mapping.items():
         # A fitted expression is a change from the neutral face, which may relax a
         # muscle below its resting tone: negative; add_expression clamps the sum.
         if not -1.0 <= float(value) <= 1.0:
             raise ValueError(f"expression activation of {name} is {value}; expected [-1, 1]")
-        hits = [i for i, m in enumerate(muscle_names) if name in _names_of(m)]
+        hits = [i for i, names in enumerate(names_of) if name in names]
         if not hits and not preset:  # a preset uses the muscles a model has
             raise ValueError(f"expression names muscle {name!r}, which the model does not have")
         vector[hits] = float(value)
