@@ -62,6 +62,12 @@ def muscle_of(name: str) -> str:
     return "".join(g or "" for g in match.groups()) if match else name
 
 
+def base_name(muscle: str) -> str:
+    """A muscle's name without its side: ``risorius_l`` → ``risorius`` (the bilateral
+    pair's name; a midline muscle's name is its own)."""
+    return muscle[:-2] if muscle.endswith(("_l", "_r")) else muscle
+
+
 class Material(BaseModel):
     """Uncoupled Mooney–Rivlin tissue parameters of one region."""
 

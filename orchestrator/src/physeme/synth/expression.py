@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from physeme.model.spec import muscle_of
+from physeme.model.spec import base_name, muscle_of
 
 
 def add_expression(
@@ -81,20 +81,13 @@ EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
 }
 
 
-def _without_side(muscle: str) -> str:
-    for suffix in ("_l", "_r"):
-        if muscle.endswith(suffix):
-            return muscle[: -len(suffix)]
-    return muscle
-
-
 def _names_of(muscle: str) -> set[str]:
     """What an expression may call a model's muscle: its own name, without its side,
     and the whole muscle it is a fascicle of (an ICT model drives
     ``zygomaticus_major_3_l``: ``zygomaticus_major_l`` and ``zygomaticus_major`` name it
     with the fan's other fascicles)."""
     whole = muscle_of(muscle)
-    return {muscle, _without_side(muscle), whole, _without_side(whole)}
+    return {muscle, base_name(muscle), whole, base_name(whole)}
 
 
 def expression_vector(

@@ -48,6 +48,7 @@ import numpy as np
 import numpy.typing as npt
 
 from physeme.align.phones import Phone
+from physeme.model.spec import base_name
 
 P = Phone
 
@@ -89,11 +90,6 @@ def muscle_names() -> tuple[str, ...]:
     from physeme.model.generate import muscles  # the fibre geometry takes ~0.1 s
 
     return tuple(m.name for m in muscles())
-
-
-def base_name(muscle: str) -> str:
-    """A muscle's bilateral base name: ``"risorius_l"`` → ``"risorius"``."""
-    return muscle[:-2] if muscle.endswith(("_l", "_r")) else muscle
 
 
 def _group_of() -> dict[str, str]:
