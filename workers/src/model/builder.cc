@@ -16,6 +16,7 @@
 #include <csignal>
 #include <cstring>
 #include <iomanip>
+#include <limits>
 #include <map>
 #include <random>
 #include <sstream>
@@ -641,33 +642,68 @@ v1::ModelBundle BuildModel(const AnatomySpec& spec, const BuildOptions& options,
     material->set_density_kg_m3(m.density_kg_m3);
   }
   const std::vector<MuscleGeometry> geometry = MuscleGeometries(spec);
-  std::vector<int> tet_muscle(num_tets, -1);
-  std::vector<Eigen::Vector3d> tet_fiber(num_tets, Eigen::Vector3d::Zero());
-  tbb::parallel_for(0, num_tets, [&](int t) {
+  const int num_muscles = static_cast<int>(geometry.size());
+  std::vector<Eigen::Vector3d> centroids(num_tets);
+  for (int t = 0; t < num_tets; ++t) {
     const auto& tet = tg.tets[t];
-    const Eigen::Vector3d centroid =
-        (tg.nodes[tet[0]] + tg.nodes[tet[1]] + tg.nodes[tet[2]] + tg.nodes[tet[3]]) / 4;
-    double best = 1e300;
-    for (int m = 0; m < static_cast<int>(geometry.size()); ++m) {
-      const MuscleGeometry& g = geometry[m];
-      if ((centroid.array() < g.lo.array()).any() || (centroid.array() > g.hi.array()).any()) continue;
-      double nearest = 1e300;
-      for (const Segment& s : g.segments) nearest = std::min(nearest, Distance(s, centroid));
-      const bool member = g.surface ? Inside(*g.surface, centroid) : nearest <= g.radius;
-      if (member && nearest < best) {
-        best = nearest;
+    centroids[t] = (tg.nodes[tet[0]] + tg.nodes[tet[1]] + tg.nodes[tet[2]] + tg.nodes[tet[3]]) / 4;
+  }
+  // The distance from the centroid to the muscle's fibres when the centroid lies in
+  // the muscle's volume, else infinity.
+  auto distance_inside = [&](int m, const Eigen::Vector3d& centroid) {
+    constexpr double kOutside = std::numeric_limits<double>::infinity();
+    const MuscleGeometry& g = geometry[m];
+    if ((centroid.array() < g.lo.array()).any() || (centroid.array() > g.hi.array()).any())
+      return kOutside;
+    double nearest = kOutside;
+    for (const Segment& s : g.segments) nearest = std::min(nearest, Distance(s, centroid));
+    const bool member = g.surface ? Inside(*g.surface, centroid) : nearest <= g.radius;
+    return member ? nearest : kOutside;
+  };
+  std::vector<int> tet_muscle(num_tets, -1);
+  tbb::parallel_for(0, num_tets, [&](int t) {
+    double best = std::numeric_limits<double>::infinity();
+    for (int m = 0; m < num_muscles; ++m) {
+      const double d = distance_inside(m, centroids[t]);
+      if (d < best) {
+        best = d;
         tet_muscle[t] = m;
       }
     }
-    if (tet_muscle[t] >= 0) tet_fiber[t] = FiberDirection(geometry[tet_muscle[t]], centroid);
   });
   std::vector<int> tets_per_muscle(spec.muscles.size(), 0);
+  for (int t = 0; t < num_tets; ++t)
+    if (tet_muscle[t] >= 0) ++tets_per_muscle[tet_muscle[t]];
+  // A muscle whose volume holds centroids that all lie nearer other muscles' fibres
+  // (a narrow fascicle between its neighbours on a coarse mesh) takes the one nearest
+  // its own fibres from a muscle that keeps others: every muscle the mesh resolves at
+  // all can be driven. A volume that holds no centroid stays an error below.
+  for (int m = 0; m < num_muscles; ++m) {
+    if (tets_per_muscle[m] > 0) continue;
+    int taken = -1;
+    double best = std::numeric_limits<double>::infinity();
+    for (int t = 0; t < num_tets; ++t) {
+      if (tet_muscle[t] < 0 || tets_per_muscle[tet_muscle[t]] < 2) continue;
+      const double d = distance_inside(m, centroids[t]);
+      if (d < best) {
+        best = d;
+        taken = t;
+      }
+    }
+    if (taken < 0) continue;
+    --tets_per_muscle[tet_muscle[taken]];
+    tet_muscle[taken] = m;
+    ++tets_per_muscle[m];
+  }
+  std::vector<Eigen::Vector3d> tet_fiber(num_tets, Eigen::Vector3d::Zero());
+  tbb::parallel_for(0, num_tets, [&](int t) {
+    if (tet_muscle[t] >= 0) tet_fiber[t] = FiberDirection(geometry[tet_muscle[t]], centroids[t]);
+  });
   for (int t = 0; t < num_tets; ++t) {
     const int m = tet_muscle[t];
     bundle.add_tet_muscle(m);
     bundle.add_tet_material(m >= 0 ? spec.muscles[m].material : spec.default_material);
     for (int c = 0; c < 3; ++c) bundle.add_tet_fiber(tet_fiber[t][c]);
-    if (m >= 0) ++tets_per_muscle[m];
   }
   for (size_t m = 0; m < spec.muscles.size(); ++m) {
     const MuscleSpec& ms = spec.muscles[m];

@@ -316,6 +316,46 @@ TEST(ModelBuilder, ResolutionKnobIsMonotoneAndQualityBoundHolds) {
   fs::remove_all(dir);
 }
 
+// A fascicle whose tube holds only centroids nearer a neighbour's fibre (here a
+// second levator slip on the levator's own fibre: every tie goes to the first) takes
+// the one centroid nearest its fibre from the neighbour, which keeps the rest; a tube
+// holding no centroid at all is still refused (BadSpecsAreRejectedAndWriteNothing).
+TEST(ModelBuilder, AShadowedFascicleTakesTheTetNearestItsFibre) {
+  const fs::path dir = testing::TempDir("shadowed");
+  json spec = testing::TestAnatomyJson();
+  BuildOptions options;
+  options.target_tets = 2000;
+  testing::WriteTestSpec(dir / "alone", spec, testing::TestSurfaceObj());
+  const v1::ModelBundle alone = BuildModel(ReadAnatomySpec((dir / "alone").string()), options);
+  json slip = spec["muscles"][2];
+  slip["name"] = "levator_slip_l";
+  spec["muscles"].push_back(slip);
+  testing::WriteTestSpec(dir / "slip", spec, testing::TestSurfaceObj());
+  const v1::ModelBundle b = BuildModel(ReadAnatomySpec((dir / "slip").string()), options);
+  ASSERT_EQ(b.muscles_size(), 4);
+  EXPECT_EQ(b.muscles(3).tet_count(), 1);
+  EXPECT_EQ(b.muscles(2).tet_count(), alone.muscles(2).tet_count() - 1);
+  EXPECT_EQ(b.muscles(0).tet_count(), alone.muscles(0).tet_count());
+  auto to_fibre = [&](int t) {  // mm from the levator's fibre, (45, 12, 36)-(45, 12, 56)
+    Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+    for (int c = 0; c < 4; ++c) centroid += Node(b, b.tets(4 * t + c)) * 1e3 / 4;
+    const double z = std::clamp(centroid.z(), 36.0, 56.0);
+    return (centroid - Eigen::Vector3d(45, 12, z)).norm();
+  };
+  int taken = -1;
+  double nearest_kept = 1e300;
+  for (int t = 0; t < b.tets_size() / 4; ++t) {
+    if (b.tet_muscle(t) == 3) taken = t;
+    if (b.tet_muscle(t) == 2) nearest_kept = std::min(nearest_kept, to_fibre(t));
+    EXPECT_EQ(b.tet_muscle(t) == 2 || b.tet_muscle(t) == 3, alone.tet_muscle(t) == 2) << t;
+  }
+  ASSERT_GE(taken, 0);
+  EXPECT_LE(to_fibre(taken), nearest_kept);
+  const Eigen::Vector3d d(b.tet_fiber(3 * taken), b.tet_fiber(3 * taken + 1),
+                          b.tet_fiber(3 * taken + 2));
+  EXPECT_NEAR(d.norm(), 1.0, 1e-12);
+}
+
 TEST(ModelBuilder, MuscleGivenAsClosedSurfaceAndExtraBones) {
   const fs::path dir = testing::TempDir("surface_muscle");
   json spec = testing::TestAnatomyJson();

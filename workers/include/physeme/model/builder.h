@@ -8,7 +8,10 @@
 //   - per-tet muscle membership: a tet belongs to a muscle when its centroid
 //     lies within radius_mm of one of the muscle's fiber polylines (or inside
 //     its closed surface); where tubes overlap the muscle whose fibers are
-//     nearest wins;
+//     nearest wins, except that a muscle left with none (its volume's
+//     centroids all nearer other fibers, as a narrow fascicle among its
+//     neighbours on a coarse mesh) takes the centroid nearest its fibers from a
+//     muscle that keeps at least one; a volume holding no centroid is an error;
 //   - per-tet unit fiber direction: the tangents of the muscle's 3 nearest
 //     polyline segments, sign-aligned with the nearest one and blended with
 //     inverse-square-distance weights (smooth along bends);
