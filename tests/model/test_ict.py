@@ -52,7 +52,7 @@ SHORT_OF_GOAL: dict[str, str] = {
     "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.46]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
     "3 mm above its rest (jawOpen drops it 35 mm) while the chin drops 22 mm, and the fit "
-    "trades one for the other, the jaw opened 8° [0.52]; the same at --weight 0.5 [0.67], "
+    "trades one for the other, the jaw opened 7° [0.52]; the same at --weight 0.5 [0.66], "
     "at 0.3 (lips sealed over a jaw opened 6°) [0.73]",
 }
 
@@ -152,13 +152,21 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         numbers = along(m.name) if len(m.fibers) == 1 else across(m.name)
         return fascicles_of(m.name, m.side, numbers)
 
-    fibre_muscles = [name for m in template_muscles() for name in parts_of(m)] + [
+    # The upper lip's levators (with the alaeque nasi) in two along each fascicle.
+    def parts_of_fan(m: Muscle) -> list[str]:
+        fan = parts_of(m)
+        if not m.name.startswith("levator_labii_superioris"):
+            return fan
+        return [fascicle_name(f, m.side, k) for f in fan for k in range(1, 3)]
+
+    fibre_muscles = [name for m in template_muscles() for name in parts_of_fan(m)] + [
         name
         for ict in ICT_MUSCLES
         for side, suffix in (("left", "l"), ("right", "r"))
         for name in fascicles_of(f"{ict}_{suffix}", side, across(ict))
     ]
-    assert len(fibre_muscles) == 285
+    assert len(fibre_muscles) == 313
+    assert "levator_labii_superioris_alaeque_nasi_4_1_l" in fibre_muscles
     assert "orbicularis_oris_marginal_upper_4_l" in fibre_muscles
     assert "orbicularis_oculi_2_r" in fibre_muscles
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
@@ -476,7 +484,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 285 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 313 + len(INTRAORAL_PRESSURES)
     # Each marker's error, the worst first, adds up to the RMS; the displacements to
     # the shape's.
     errors = fit["marker_errors"]
@@ -652,6 +660,25 @@ def test_whole_muscles_keep_one_drive_per_muscle(ict_dir: Path, tmp_path: Path) 
     ] * 2
 
 
+def test_the_coarsest_face_carries_every_fascicle(
+    ict_dir: Path, tmp_path: Path
+) -> None:
+    # Seven fibres across a fan and the split parts are narrower than the coarsest
+    # face's tets (~17k): a fascicle crowded out by its neighbours takes the tet
+    # nearest its fibre, so the face builds with all of them, each driven.
+    coarse = import_ict(ict_dir, tmp_path / "coarse", target_tets=3000)
+    model = read_bundle(coarse.bundle_dir)
+    fine = build_ict_face(ict_dir, tmp_path / "spec")
+    assert model.muscle_names == [m.name for m in fine.spec.muscles] + list(
+        INTRAORAL_PRESSURES
+    )
+    fibre = len(fine.spec.muscles)
+    counts = np.bincount(model.tet_muscle[model.tet_muscle >= 0], minlength=fibre)
+    assert counts[:fibre].min() >= 1
+    assert 0 < (counts[:fibre] == 1).sum() < 0.1 * fibre  # the crowded-out few
+    assert len(model.tets) < 20000
+
+
 def test_combined_target_adds_the_displacements_of_the_added_shapes(
     ict_dir: Path, tmp_path: Path
 ) -> None:
@@ -705,10 +732,6 @@ def test_bad_inputs_are_clear_errors(
         fit_shape(imported, small)
     with pytest.raises(IctError, match="no generic_neutral_mesh.obj"):
         import_ict(tmp_path, tmp_path / "out")
-    # The coarsest face cannot carry seven fascicles per fan: the builder's refusal
-    # says what to do.
-    with pytest.raises(PhysemeError, match="no tet centroid.*--fan-fibres 5"):
-        import_ict(ict_dir, tmp_path / "coarse", target_tets=3000)
     with pytest.raises(PhysemeError):
         fit_shape(imported, tmp_path / "missing.obj")
     with pytest.raises(IctError, match="no ICT muscle 'buccinator'"):

@@ -193,7 +193,8 @@ def import_ict_command(
             "--fascicles/--whole-muscles",
             help="Drive each fibre of a fan muscle as its own fascicle "
             "(zygomaticus_major_1_l … _7_l; the orbicularis oris' and oculi's segments in "
-            "parts along them; 285 muscle actuators), or each muscle as one (53).",
+            "parts along them, and the upper lip's levators' fascicles in two; 313 muscle "
+            "actuators), or each muscle as one (53).",
         ),
     ] = True,
     fan_fibres: Annotated[
@@ -205,8 +206,9 @@ def import_ict_command(
             help="Fibres across each fan muscle of the lower and mid face (default 7, "
             "IctOptions.fan_fibres; the brow's and the upper lid's levator carry at most "
             "3, the mentalis' and the incisivi's at most 5, the depressor septi's 1): 5 "
-            "gives 193 fascicles, 3 gives 125. At 27k tets the narrowest of 7 hold 1-2 "
-            "tets; a fibre that holds none is refused by the builder (a finer --tets helps).",
+            "gives 249 muscle actuators, 3 gives 173. At 27k tets the narrowest of 7 hold "
+            "1-2 tets; on coarser faces a fascicle crowded out by its neighbours takes the "
+            "one tet nearest its fibre.",
         ),
     ] = None,
     output: Annotated[OutputFormat, typer.Option(help="table for people, json for programs.")] = (

@@ -792,12 +792,13 @@ class IctOptions:
     #: for the mentalis and the incisivi too (241) 0.839 0.835 0.835 0.933 | 0.851,
     #: but the mentalis' middle fascicles hold one tet at 27k; the incisivi capped at
     #: 3: press 0.771, upperUp 0.798, pucker 0.825. Fascicles hold fewer tets as they
-    #: multiply (at 27k the narrowest of 7 hold 1-2; 7 need about 25k tets: at 20k and
-    #: at the coarsest face, ~17k, a fascicle holds none, and 5 build there) ...
+    #: multiply (at 27k the narrowest of 7 hold 1-2; at 20k and at the coarsest face,
+    #: ~17k, some hold none of their own and the builder gives each the one tet nearest
+    #: its fibre: eight and ten fascicles of one tet there) ...
     fan_fibres: int = 7
     #: ... and the muscles whose name starts with a key (the first matching key counts)
     #: carry at most this many: the brow's 3 (its mesh is coarse, 11 mm skin spacing: 5
-    #: leave a brow fascicle without a tet at the coarsest face, ~17k tets), the
+    #: left a brow fascicle without a tet of its own at the coarsest face, ~17k tets), the
     #: narrow fans of the mentalis and the incisivi (4 and 3 mm across) 5, the depressor
     #: septi 1, the levator palpebrae 3 across the upper lid.
     fan_fibres_by_prefix: dict[str, int] = field(
@@ -825,10 +826,27 @@ class IctOptions:
     #: mean 0.860 (the six after the bar 0.853); the orbicularis oris in two 0.930
     #: 0.887 0.846 0.840 | 0.883 0.895 0.853 0.800 0.825 0.899, 0.866 (0.859); in three
     #: with the oculi in two 0.930 0.883 0.846 0.831 | 0.885 0.890 0.859 0.822 0.817
-    #: 0.918, 0.868 (0.865); in four with the oculi in two (the default) 0.933 0.882
-    #: 0.854 0.843 | 0.892 0.900 0.854 0.841 0.829 0.913, 0.874 (0.872).
+    #: 0.918, 0.868 (0.865); in four with the oculi in two 0.933 0.882 0.854 0.843 |
+    #: 0.892 0.900 0.854 0.841 0.829 0.913, 0.874 (0.872).
+    #: The upper lip's levators (the levator labii superioris and its alaeque nasi, one
+    #: prefix) too, each fascicle in two (_1 from the origin under the orbit, _2 to the
+    #: lip): ICT's mouthUpperUp_L lifts the cheek beside the nose and the nasolabial fold
+    #: 5-8 mm with the lip, nearly as far as the lip itself, and a fascicle shortening
+    #: evenly lifts the flesh half-way along it half as far as its end; the origin half
+    #: alone gathers the malar flesh up under the orbit. With the fit's equilibria solved
+    #: to 0.02 N, without | with (313 muscle actuators instead of 285): 0.940 0.884 0.861
+    #: 0.834 | 0.895 0.901 0.866 0.839 0.830 0.917, mean 0.877 | 0.937 0.896 0.867 0.856
+    #: | 0.889 0.901 0.866 0.852 0.841 0.918, 0.882 (the six 0.875 | 0.878); the ten
+    #: fits took 1014 s instead of 805. Not kept: a second, wider ring of the orbicularis
+    #: oculi (its orbital part, 24 x 18 mm about the eye, in two like the palpebral
+    #: ring, as the cheek's raiser): 0.881, upperUp 0.842. Each split part needs tets of
+    #: its own: at the coarsest faces fewer fibres across the fans (IctOptions.fan_fibres).
     parts_along_by_prefix: dict[str, int] = field(
-        default_factory=lambda: {"orbicularis_oris": 4, "orbicularis_oculi": 2}
+        default_factory=lambda: {
+            "orbicularis_oris": 4,
+            "orbicularis_oculi": 2,
+            "levator_labii_superioris": 2,
+        }
     )
     #: Peak isometric stress of every template muscle × this.
     muscle_stress_scale: float = 4.0
@@ -1591,8 +1609,7 @@ def import_ict(
             # The usual cause: a coarse mesh under the fans' many narrow fascicles.
             message += (
                 f"; at ~{target_tets} tets the fans' {options.fan_fibres} fibres are too "
-                "narrow for the mesh: import with fewer (--fan-fibres 5 builds from the "
-                "coarsest face up) or more --tets"
+                "narrow for the mesh: import with fewer (--fan-fibres) or more --tets"
             )
         raise PhysemeError(message)
     return IctImport(spec_dir, out, face, json.loads(result.stdout), preview)
