@@ -84,6 +84,9 @@ FASCICLES = [
     "zygomaticus_major_1_l",
     "zygomaticus_major_2_l",
     "zygomaticus_major_1_r",
+    "levator_labii_superioris_3_1_l",
+    "levator_labii_superioris_3_2_l",
+    "levator_labii_superioris_4_1_l",
     "orbicularis_oculi_2_l",
     "procerus_1",
     "procerus_2",
@@ -93,14 +96,18 @@ FASCICLES = [
 
 def test_expressions_reach_every_fascicle_of_a_muscle() -> None:
     smile = expression_vector("smile", FASCICLES)
-    assert smile.tolist() == [0.55, 0.55, 0.55, 0.15, 0.0, 0.0, 0.15]
+    assert smile.tolist() == [0.55, 0.55, 0.55, 0.0, 0.0, 0.0, 0.15, 0.0, 0.0, 0.15]
+    # Parts along a fascicle belong to it and to the muscle.
+    surprise = expression_vector("surprise", FASCICLES)
+    assert surprise.tolist() == [0.0, 0.0, 0.0, 0.1, 0.1, 0.1, 0.0, 0.0, 0.0, 0.0]
     mapping = {
         "zygomaticus_major_l": 0.4,
         "zygomaticus_major_1_r": 0.3,
+        "levator_labii_superioris_3_l": 0.25,
         "procerus": 0.2,
     }
     assert expression_vector(mapping, FASCICLES).tolist() == [
-        0.4, 0.4, 0.3, 0.0, 0.2, 0.2, 0.0
+        0.4, 0.4, 0.3, 0.25, 0.25, 0.0, 0.0, 0.2, 0.2, 0.0
     ]  # fmt: skip
     # A fascicle's number is not a muscle of its own name's prefix.
     with pytest.raises(ValueError, match="does not have"):

@@ -54,12 +54,23 @@ def fascicle_name(muscle: str, side: str, number: int) -> str:
 FASCICLE_NAME = re.compile(r"^(.*)_\d+(_[lr])?$")
 
 
+def enclosing_names(name: str) -> list[str]:
+    """A driven part's name and the names of what encloses it, the side kept, the whole
+    muscle last (:func:`fascicle_name` read backwards, one number at a time):
+    ``zygomaticus_major_3_1_l`` (part 1 along fascicle 3) → ``[zygomaticus_major_3_1_l,
+    zygomaticus_major_3_l, zygomaticus_major_l]``; a whole muscle's is ``[name]``."""
+    names = [name]
+    while match := FASCICLE_NAME.match(names[-1]):
+        names.append("".join(g or "" for g in match.groups()))
+    return names
+
+
 def muscle_of(name: str) -> str:
     """The muscle a driven fascicle or part belongs to, its side kept:
-    ``zygomaticus_major_3_l`` → ``zygomaticus_major_l``, ``procerus_2`` → ``procerus``
-    (:func:`fascicle_name` read backwards); a name without a number is a whole muscle."""
-    match = FASCICLE_NAME.match(name)
-    return "".join(g or "" for g in match.groups()) if match else name
+    ``zygomaticus_major_3_l`` → ``zygomaticus_major_l``, ``zygomaticus_major_3_1_l`` →
+    ``zygomaticus_major_l``, ``procerus_2`` → ``procerus``; a name without a number is a
+    whole muscle."""
+    return enclosing_names(name)[-1]
 
 
 def base_name(muscle: str) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from physeme.model.spec import base_name, muscle_of
+from physeme.model.spec import base_name, enclosing_names
 
 
 def add_expression(
@@ -82,12 +82,12 @@ EXPRESSION_PRESETS: dict[str, dict[str, float]] = {
 
 
 def _names_of(muscle: str) -> set[str]:
-    """What an expression may call a model's muscle: its own name, without its side,
-    and the whole muscle it is a fascicle of (an ICT model drives
-    ``zygomaticus_major_3_l``: ``zygomaticus_major_l`` and ``zygomaticus_major`` name it
-    with the fan's other fascicles)."""
-    whole = muscle_of(muscle)
-    return {muscle, base_name(muscle), whole, base_name(whole)}
+    """What an expression may call a model's muscle: its own name, the fascicle and the
+    whole muscle it is a part of, each with and without its side (an ICT model drives
+    ``zygomaticus_major_3_1_l``: ``zygomaticus_major_3_l`` names it with the other part
+    of its fascicle, ``zygomaticus_major_l`` and ``zygomaticus_major`` with the fan's
+    other fascicles)."""
+    return {n for enclosing in enclosing_names(muscle) for n in (enclosing, base_name(enclosing))}
 
 
 def expression_vector(
