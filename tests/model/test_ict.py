@@ -52,7 +52,7 @@ SHORT_OF_GOAL: dict[str, str] = {
     "through the upper teeth (the teeth stay), which no jaw or muscle state reaches [0.46]; "
     "over jawOpen (fit-shape --add, as a rig combines them) the target keeps the lower lip "
     "3 mm above its rest (jawOpen drops it 35 mm) while the chin drops 22 mm, and the fit "
-    "trades one for the other, the jaw opened 7° [0.52]; the same at --weight 0.5 [0.66], "
+    "trades one for the other, the jaw opened 8° [0.53]; the same at --weight 0.5 [0.64], "
     "at 0.3 (lips sealed over a jaw opened 6°) [0.73]",
 }
 
@@ -152,10 +152,11 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         numbers = along(m.name) if len(m.fibers) == 1 else across(m.name)
         return fascicles_of(m.name, m.side, numbers)
 
-    # The upper lip's levators (with the alaeque nasi) in two along each fascicle.
+    # The upper lip's levators (with the alaeque nasi) and the zygomatici in two along
+    # each fascicle.
     def parts_of_fan(m: Muscle) -> list[str]:
         fan = parts_of(m)
-        if not m.name.startswith("levator_labii_superioris"):
+        if not m.name.startswith(("levator_labii_superioris", "zygomaticus")):
             return fan
         return [fascicle_name(f, m.side, k) for f in fan for k in range(1, 3)]
 
@@ -165,8 +166,9 @@ def test_import_writes_a_valid_model_on_ict_vertices(
         for side, suffix in (("left", "l"), ("right", "r"))
         for name in fascicles_of(f"{ict}_{suffix}", side, across(ict))
     ]
-    assert len(fibre_muscles) == 313
+    assert len(fibre_muscles) == 341
     assert "levator_labii_superioris_alaeque_nasi_4_1_l" in fibre_muscles
+    assert "zygomaticus_minor_7_2_r" in fibre_muscles
     assert "orbicularis_oris_marginal_upper_4_l" in fibre_muscles
     assert "orbicularis_oculi_2_r" in fibre_muscles
     assert model.muscle_names == fibre_muscles + list(INTRAORAL_PRESSURES)
@@ -377,7 +379,8 @@ def test_fit_recovers_a_shape_the_model_made(
     resting tone) is fitted to a fraction of a mm."""
     model = read_bundle(imported)
     activations = np.zeros(len(model.muscle_names))
-    activations[model.muscle_names.index("zygomaticus_major_3_l")] = 0.6
+    for part in (1, 2):  # The whole fascicle.
+        activations[model.muscle_names.index(f"zygomaticus_major_3_{part}_l")] = 0.6
     for part in (1, 2, 3, 4):  # The whole segment of the orbicularis.
         name = f"orbicularis_oris_peripheral_lower_{part}_r"
         activations[model.muscle_names.index(name)] = 0.4
@@ -484,7 +487,7 @@ def test_fit_shape_explains_the_expression(
         1 - fit["from_rest"]["rms_mm"] / fit["displacement_rms_mm"]
     )
     assert fit["explained"] >= 0.7, fit
-    assert len(fit["activations"]) == 313 + len(INTRAORAL_PRESSURES)
+    assert len(fit["activations"]) == 341 + len(INTRAORAL_PRESSURES)
     # Each marker's error, the worst first, adds up to the RMS; the displacements to
     # the shape's.
     errors = fit["marker_errors"]

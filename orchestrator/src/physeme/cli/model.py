@@ -193,8 +193,8 @@ def import_ict_command(
             "--fascicles/--whole-muscles",
             help="Drive each fibre of a fan muscle as its own fascicle "
             "(zygomaticus_major_1_l … _7_l; the orbicularis oris' and oculi's segments in "
-            "parts along them, and the upper lip's levators' fascicles in two; 313 muscle "
-            "actuators), or each muscle as one (53).",
+            "parts along them, and the upper lip's levators' and the zygomatici's "
+            "fascicles in two; 341 muscle actuators), or each muscle as one (53).",
         ),
     ] = True,
     fan_fibres: Annotated[
@@ -206,7 +206,7 @@ def import_ict_command(
             help="Fibres across each fan muscle of the lower and mid face (default 7, "
             "IctOptions.fan_fibres; the brow's and the upper lid's levator carry at most "
             "3, the mentalis' and the incisivi's at most 5, the depressor septi's 1): 5 "
-            "gives 249 muscle actuators, 3 gives 173. At 27k tets the narrowest of 7 hold "
+            "gives 269 muscle actuators, 3 gives 185. At 27k tets the narrowest of 7 hold "
             "1-2 tets; on coarser faces a fascicle crowded out by its neighbours takes the "
             "one tet nearest its fibre.",
         ),

@@ -839,13 +839,21 @@ class IctOptions:
     #: | 0.889 0.901 0.866 0.852 0.841 0.918, 0.882 (the six 0.875 | 0.878); the ten
     #: fits took 1014 s instead of 805. Not kept: a second, wider ring of the orbicularis
     #: oculi (its orbital part, 24 x 18 mm about the eye, in two like the palpebral
-    #: ring, as the cheek's raiser): 0.881, upperUp 0.842. Each split part needs tets of
-    #: its own: at the coarsest faces fewer fibres across the fans (IctOptions.fan_fibres).
+    #: ring, as the cheek's raiser): 0.881, upperUp 0.842.
+    #: The zygomatici (major and minor, one prefix) too: the smile and the upper lip's
+    #: lift raise the malar cheek under the eye with the corner, and the origin halves
+    #: bunch it there while the insertion halves draw the corner. Without | the major
+    #: alone in two (327) | both (341): the ten as above 0.882 | 0.938 0.894 0.876 0.849
+    #: | 0.898 0.910 0.866 0.852 0.849 0.921, 0.885 | 0.941 0.898 0.881 0.853 | 0.903
+    #: 0.909 0.863 0.864 0.857 0.920, 0.889 (every one of the ten over 0.85; the six
+    #: 0.886). Each split part needs tets of its own: at the coarsest faces fewer fibres
+    #: across the fans (IctOptions.fan_fibres).
     parts_along_by_prefix: dict[str, int] = field(
         default_factory=lambda: {
             "orbicularis_oris": 4,
             "orbicularis_oculi": 2,
             "levator_labii_superioris": 2,
+            "zygomaticus": 2,
         }
     )
     #: Peak isometric stress of every template muscle × this.
