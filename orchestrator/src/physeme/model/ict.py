@@ -856,7 +856,13 @@ class IctOptions:
             "zygomaticus": 2,
         }
     )
-    #: Peak isometric stress of every template muscle × this.
+    #: Peak isometric stress of every template muscle × this. A few fascicles sit on
+    #: their top activation in the fits (the levators' and the risorius' in the smile
+    #: and upperUp), but stronger muscles fit no better: measured at 27k tets with the
+    #: zygomatici in two (the ten shapes as under parts_along_by_prefix), 4.0 | 6.0:
+    #: jawOpen 0.941 | 0.945, pucker 0.898 | 0.901, smile 0.881 | 0.873, stretch 0.853 |
+    #: 0.859, cheekPuff 0.903 | 0.895, frown 0.909 | 0.906, lowerDown 0.863 | 0.876,
+    #: press 0.864 | 0.805.
     muscle_stress_scale: float = 4.0
     #: The passive fibre curve of every muscle at this × the template muscle's own
     #: (PASSIVE_STRESS_FRACTION of its σmax before muscle_stress_scale):
