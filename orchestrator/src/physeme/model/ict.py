@@ -846,8 +846,8 @@ class IctOptions:
     #: alone in two (327) | both (341): the ten as above 0.882 | 0.938 0.894 0.876 0.849
     #: | 0.898 0.910 0.866 0.852 0.849 0.921, 0.885 | 0.941 0.898 0.881 0.853 | 0.903
     #: 0.909 0.863 0.864 0.857 0.920, 0.889 (every one of the ten over 0.85; the six
-    #: 0.886). Each split part needs tets of its own: at the coarsest faces fewer fibres
-    #: across the fans (IctOptions.fan_fibres).
+    #: 0.886). Each split part is narrower than its fascicle: on the coarsest faces more
+    #: of them hold the one tet the builder gives a part crowded out by its neighbours.
     parts_along_by_prefix: dict[str, int] = field(
         default_factory=lambda: {
             "orbicularis_oris": 4,
